@@ -1,0 +1,5 @@
+import sys
+
+from svfdi_stream.cli import main
+
+sys.exit(main())

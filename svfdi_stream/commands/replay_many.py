@@ -1,0 +1,15 @@
+"""`svfdi replay-many` (not built yet)."""
+
+from __future__ import annotations
+
+import argparse
+
+from svfdi_stream.errors import ConfigError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    pass
+
+
+def run(args: argparse.Namespace) -> int:
+    raise ConfigError("svfdi replay-many is not available yet")

@@ -1,0 +1,105 @@
+"""What the monitor produces, shared by every sink (MCAP, Rerun, Foxglove, JSON).
+
+Symbols: a *window* is one Hankel matrix of the stream; ``t_ns`` is the log time of the window's last
+sample in integer nanoseconds; ``sigma`` holds its r largest singular values (or, for the subspace
+feature, the tangents of the principal angles), largest first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """One isolation hypothesis: ``parameter`` drifted by ``drift`` (relative, -0.05 = -5 %)."""
+
+    parameter: str
+    score: float
+    drift: float
+
+    def to_json(self) -> dict[str, Any]:
+        return {"parameter": self.parameter, "score": float(self.score), "drift": float(self.drift)}
+
+
+@dataclass(frozen=True)
+class AlarmEvent:
+    """An alarm raised or cleared at window ``window`` (time ``t_ns``).
+
+    ``onset_ns`` is the estimated start of the change; ``isolation`` the ranking, best first.
+    """
+
+    kind: Literal["raised", "cleared"]
+    t_ns: int
+    window: int
+    statistic: float
+    threshold: float
+    onset_ns: int | None = None
+    isolation: tuple[Hypothesis, ...] = ()
+
+
+@dataclass(frozen=True)
+class StreamEvent:
+    """Something about the input stream itself: a time gap, a warning, recovered damage."""
+
+    kind: Literal["gap", "warning"]
+    t_ns: int
+    message: str
+
+
+@dataclass
+class WindowBatch:
+    """Per-window outputs of one ``update`` call (n windows).
+
+    Attributes
+    ----------
+    t_ns : (n,) int64
+    index : (n,) int64, running window number from 0
+    sigma : (n, r) float64, the tracked feature values (singular values or principal-angle tangents)
+    statistic : (n,) float64, the detection statistic
+    threshold : (n,) float64, the alarm threshold in force
+    alarm : (n,) bool, alarm state after this window
+    scores : (n, q) float64 or None, isolation score per parameter (``parameters`` names the columns)
+    """
+
+    t_ns: np.ndarray
+    index: np.ndarray
+    sigma: np.ndarray
+    statistic: np.ndarray
+    threshold: np.ndarray
+    alarm: np.ndarray
+    scores: np.ndarray | None = None
+    parameters: Sequence[str] = field(default_factory=tuple)
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    @staticmethod
+    def empty(rank: int, parameters: Sequence[str] = ()) -> WindowBatch:
+        q = len(parameters)
+        return WindowBatch(
+            t_ns=np.empty(0, np.int64),
+            index=np.empty(0, np.int64),
+            sigma=np.empty((0, rank)),
+            statistic=np.empty(0),
+            threshold=np.empty(0),
+            alarm=np.empty(0, bool),
+            scores=np.empty((0, q)) if q else None,
+            parameters=tuple(parameters),
+        )
+
+
+class Sink(Protocol):
+    """Where monitor outputs go. Every method may be called many times; ``close`` exactly once."""
+
+    def on_samples(self, t_ns: np.ndarray, y: np.ndarray) -> None: ...
+
+    def on_windows(self, batch: WindowBatch) -> None: ...
+
+    def on_event(self, event: AlarmEvent | StreamEvent) -> None: ...
+
+    def close(self) -> None: ...
