@@ -19,11 +19,11 @@ _LAZY = {
 }
 
 if TYPE_CHECKING:  # pragma: no cover
-    from svfdi_stream.engine import WindowSVD
-    from svfdi_stream.errors import SvfdiError
-    from svfdi_stream.monitor import Monitor
-    from svfdi_stream.ring import RingBuffer
-    from svfdi_stream.signature import Signature
+    from svfdi_stream.engine import WindowSVD  # noqa: F401
+    from svfdi_stream.errors import SvfdiError  # noqa: F401
+    from svfdi_stream.monitor import Monitor  # noqa: F401
+    from svfdi_stream.ring import RingBuffer  # noqa: F401
+    from svfdi_stream.signature import Signature  # noqa: F401
 
 __all__ = ["__version__", *_LAZY]
 

@@ -1,0 +1,286 @@
+"""Simulate a plant's outputs: exact zero-order-hold discretisation, ambient or impulse excitation, noise, faults.
+
+Discrete model at period dt (exact for inputs held constant over each period)::
+
+    x[k+1] = Ad x[k] + Bd u[k],   Ad = e^(A dt),  Bd = ∫_0^dt e^(A s) ds B
+    y[k]   = C x[k] + D u[k] + v[k]
+
+Ambient excitation: u[k] ~ N(0, I) independent forces on the excited masses, and x[0] drawn from the
+stationary distribution (P = Ad P Adᵀ + Bd Bdᵀ) so there is no start-up transient. Impulse excitation: the
+paper's common input u1 = u2 = ... = u, one discrete impulse of area 1 (u[k0] = 1/dt) every ``impulse_period_s``
+seconds; between impulses the plant rings down freely. Measurement noise v is white with, per channel,
+std = rms(noise-free nominal output) · 10^(-SNR/20).
+
+A fault changes one parameter by a relative amount at ``onset_s``, abruptly or as a linear ramp over
+``ramp_s`` (the ramp is applied in steps of at most 1 % of the drift or 1 s, whichever is finer).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numba import njit
+from scipy.linalg import expm, solve_discrete_lyapunov
+
+from svfdi_stream.config import NUMBA_OPTIONS
+from svfdi_stream.errors import ConfigError
+from svfdi_stream.plants import Plant, StateSpace
+
+Excitation = Literal["ambient", "impulse"]
+
+
+@dataclass(frozen=True)
+class Fault:
+    """``parameter`` changes by ``drift`` (relative: -0.05 = -5 %) from ``onset_s``, over ``ramp_s`` seconds."""
+
+    parameter: str
+    drift: float
+    onset_s: float
+    ramp_s: float = 0.0
+
+    def fraction(self, t_s: np.ndarray | float) -> np.ndarray:
+        """How much of the drift has happened at time(s) ``t_s`` (0 before onset, 1 once complete)."""
+        t = np.asarray(t_s, float)
+        if self.ramp_s <= 0:
+            return (t >= self.onset_s).astype(float)
+        return np.clip((t - self.onset_s) / self.ramp_s, 0.0, 1.0)
+
+    def to_json(self) -> dict[str, float | str]:
+        return {"parameter": self.parameter, "drift": self.drift, "onset_s": self.onset_s,
+                "ramp_s": self.ramp_s}
+
+
+_FAULT_RE = re.compile(
+    r"^(?P<param>[A-Za-z_]\w*):(?P<drift>[+-]?\d+(?:\.\d*)?|[+-]?\.\d+)(?P<pct>%?)"
+    r"@(?P<onset>\d+(?:\.\d*)?)s?(?::ramp=(?P<ramp>\d+(?:\.\d*)?)s?)?$"
+)
+
+
+def parse_fault(text: str) -> Fault:
+    """Parse ``PARAM:+5%@120s[:ramp=30s]`` (a drift without % is a fraction: ``k2:-0.05@60``).
+
+    >>> parse_fault("k3:-5%@120s:ramp=30s")
+    Fault(parameter='k3', drift=-0.05, onset_s=120.0, ramp_s=30.0)
+    """
+    m = _FAULT_RE.match(text.strip())
+    if not m:
+        raise ConfigError(f"cannot read fault {text!r}: expected PARAM:+5%@120s[:ramp=30s]", field="--fault")
+    drift = float(m["drift"]) / (100.0 if m["pct"] else 1.0)
+    if drift <= -1.0:
+        raise ConfigError(f"a drift of {drift:+.0%} would make {m['param']} vanish", field="--fault")
+    return Fault(m["param"], drift, float(m["onset"]), float(m["ramp"] or 0.0))
+
+
+@dataclass
+class Simulation:
+    """A simulated recording.
+
+    Attributes
+    ----------
+    t_ns : (N,) int64, sample times in ns from 0
+    y : (N, p) float64, the noisy outputs
+    channels : tuple of str
+    rate_hz : float
+    plant : str
+    excitation : str
+    snr_db : float or None
+    seed : int
+    fault : Fault or None
+    noise_std : (p,) float64, the measurement noise added per channel
+    """
+
+    t_ns: np.ndarray
+    y: np.ndarray
+    channels: tuple[str, ...]
+    rate_hz: float
+    plant: str
+    excitation: str
+    snr_db: float | None
+    seed: int
+    fault: Fault | None = None
+    noise_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def truth(self) -> dict[str, object]:
+        """What the recording holds, for manifests and scoring."""
+        return {"plant": self.plant, "excitation": self.excitation, "rate_hz": self.rate_hz,
+                "snr_db": self.snr_db, "seed": self.seed, "samples": int(self.y.shape[0]),
+                "channels": list(self.channels), "fault": None if self.fault is None else self.fault.to_json()}
+
+
+def discretize(ss: StateSpace, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold (Ad, Bd) from one matrix exponential of [[A, B], [0, 0]] dt."""
+    n, m = ss.B.shape
+    big = np.zeros((n + m, n + m))
+    big[:n, :n] = ss.A
+    big[:n, n:] = ss.B
+    e = expm(big * dt)
+    return e[:n, :n], e[:n, n:]
+
+
+@njit(**NUMBA_OPTIONS)
+def _propagate(Ad, Bd, C, D, x0, u, y_out):  # pragma: no cover - compiled
+    """y_out[k] = C x[k] + D u[k]; x[k+1] = Ad x[k] + Bd u[k]. Returns the state after the last sample."""
+    n = Ad.shape[0]
+    x = x0.copy()
+    xn = np.empty(n)
+    for k in range(u.shape[0]):
+        for i in range(C.shape[0]):
+            s = 0.0
+            for j in range(n):
+                s += C[i, j] * x[j]
+            for j in range(u.shape[1]):
+                s += D[i, j] * u[k, j]
+            y_out[k, i] = s
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += Ad[i, j] * x[j]
+            for j in range(u.shape[1]):
+                s += Bd[i, j] * u[k, j]
+            xn[i] = s
+        x[:] = xn
+    return x
+
+
+def _segments(fault: Fault | None, n_samples: int, dt: float) -> list[tuple[int, int, float]]:
+    """(start, stop, fraction of the drift) pieces over which the plant is held constant."""
+    if fault is None or fault.drift == 0:
+        return [(0, n_samples, 0.0)]
+    onset = min(n_samples, max(0, int(np.ceil(fault.onset_s / dt - 1e-9))))
+    pieces = [(0, onset, 0.0)] if onset > 0 else []
+    if fault.ramp_s > 0:
+        steps = max(1, int(np.ceil(abs(fault.drift) / 0.01)), int(np.ceil(fault.ramp_s / 1.0)))
+        step_len = fault.ramp_s / steps
+        t = onset
+        for s in range(steps):
+            stop = min(n_samples, int(np.ceil((fault.onset_s + (s + 1) * step_len) / dt - 1e-9)))
+            if stop > t:
+                pieces.append((t, stop, (s + 0.5) / steps))
+                t = stop
+        if t < n_samples:
+            pieces.append((t, n_samples, 1.0))
+    elif onset < n_samples:
+        pieces.append((onset, n_samples, 1.0))
+    return pieces
+
+
+def simulate(
+    plant: Plant,
+    *,
+    duration_s: float,
+    rate_hz: float = 100.0,
+    excitation: Excitation = "ambient",
+    snr_db: float | None = 40.0,
+    fault: Fault | None = None,
+    seed: int = 0,
+    force_std: float = 1.0,
+    impulse_period_s: float | None = None,
+) -> Simulation:
+    """Simulate ``duration_s`` seconds of the plant's outputs.
+
+    Parameters
+    ----------
+    plant : Plant
+    duration_s, rate_hz : float
+    excitation : "ambient" or "impulse"
+    snr_db : float or None
+        Signal-to-noise ratio of the measurement noise; None for noise-free outputs.
+    fault : Fault, optional
+    seed : int
+        Seed of the ``numpy.random.default_rng`` that draws forces, initial state and noise.
+    force_std : float
+        Standard deviation of each ambient force sample (scales every output alike).
+    impulse_period_s : float, optional
+        Impulse excitation: time between impulses (default: one impulse at t = 0).
+
+    Returns
+    -------
+    Simulation
+
+    Examples
+    --------
+    >>> from svfdi_stream.plants import get_plant
+    >>> sim = simulate(get_plant("chain4"), duration_s=10, rate_hz=100, seed=1)
+    >>> sim.y.shape, sim.channels
+    ((1000, 4), ('q1', 'q2', 'q3', 'q4'))
+    """
+    if rate_hz <= 0 or not np.isfinite(rate_hz):
+        raise ConfigError(f"rate must be positive, got {rate_hz}", field="--rate")
+    if duration_s <= 0 or not np.isfinite(duration_s):
+        raise ConfigError(f"duration must be positive, got {duration_s}", field="--duration")
+    if excitation not in ("ambient", "impulse"):
+        raise ConfigError(f"unknown excitation {excitation!r}: use ambient or impulse", field="--excitation")
+    if fault is not None and fault.parameter not in plant.nominal:
+        raise ConfigError(f"unknown parameter {fault.parameter!r}; {plant.name} has "
+                          f"{', '.join(plant.parameters)}", field="--fault")
+    dt = 1.0 / rate_hz
+    n_samples = int(round(duration_s * rate_hz))
+    if n_samples < 1:
+        raise ConfigError("duration shorter than one sample", field="--duration")
+    rng = np.random.default_rng(seed)
+    nominal = plant.state_space()
+    Ad0, Bd0 = discretize(nominal, dt)
+    m = nominal.B.shape[1]
+
+    if excitation == "ambient":
+        u = rng.standard_normal((n_samples, m)) * force_std
+        P = solve_discrete_lyapunov(Ad0, (Bd0 @ Bd0.T) * force_std**2)
+        P = 0.5 * (P + P.T)
+        x0 = rng.multivariate_normal(np.zeros(Ad0.shape[0]), P, method="cholesky")
+        # Nominal output rms: stationary C P Cᵀ + D Dᵀ
+        rms = np.sqrt(np.diag(nominal.C @ P @ nominal.C.T + nominal.D @ nominal.D.T * force_std**2))
+    else:
+        common = np.ones(m)  # the paper's u1 = u2 = u3 = u
+        u = np.zeros((n_samples, m))
+        period = n_samples if impulse_period_s is None else max(1, int(round(impulse_period_s * rate_hz)))
+        u[::period] = common / dt
+        x0 = np.zeros(Ad0.shape[0])
+        rms = None
+
+    y = np.empty((n_samples, len(plant.channels)))
+    clean_nominal = None
+    x = x0
+    for start, stop, frac in _segments(fault, n_samples, dt):
+        if stop <= start:
+            continue
+        if frac == 0.0:
+            Ad, Bd, ss = Ad0, Bd0, nominal
+        else:
+            assert fault is not None
+            ss = plant.state_space(plant.drifted(fault.parameter, fault.drift * frac))
+            Ad, Bd = discretize(ss, dt)
+        x = _propagate(Ad, Bd, ss.C, ss.D, x, np.ascontiguousarray(u[start:stop]), y[start:stop])
+        if frac == 0.0 and clean_nominal is None:
+            clean_nominal = y[start:stop]
+
+    if rms is None:  # impulse: rms of the noise-free nominal response
+        ref = clean_nominal if clean_nominal is not None and len(clean_nominal) else y
+        rms = np.sqrt(np.mean(ref**2, axis=0))
+    noise_std = np.zeros(y.shape[1]) if snr_db is None else rms * 10.0 ** (-snr_db / 20.0)
+    if snr_db is not None:
+        y = y + rng.standard_normal(y.shape) * noise_std
+    t_ns = np.round(np.arange(n_samples) * (1e9 / rate_hz)).astype(np.int64)
+    return Simulation(t_ns, y, plant.channels, float(rate_hz), plant.name, excitation, snr_db, seed, fault,
+                      noise_std)
+
+
+def markov_parameters(plant: Plant, *, dt: float, count: int, values: dict[str, float] | None = None,
+                      outputs: list[int] | None = None, inputs: np.ndarray | None = None) -> np.ndarray:
+    """Y_k = C Ad^(k-1) Bd w / dt for k = 1..count: the discrete impulse response (area-1 impulse) at dt.
+
+    ``w`` weights the inputs (default the paper's common input, all ones). Returns (count, p) for the chosen
+    outputs. This is the sequence the paper's Table 4 Hankel is built from (see PAPER_NOTES / ``svfdi paper``).
+    """
+    ss = plant.state_space(values)
+    Ad, Bd = discretize(ss, dt)
+    w = np.ones(Bd.shape[1]) if inputs is None else np.asarray(inputs, float)
+    C = ss.C if outputs is None else ss.C[outputs]
+    out = np.empty((count, C.shape[0]))
+    x = Bd @ w / dt
+    for k in range(count):
+        out[k] = C @ x
+        x = Ad @ x
+    return out
