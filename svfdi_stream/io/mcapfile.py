@@ -1,0 +1,562 @@
+"""Low-level MCAP reading: the summary, and the data section in file order with every check on.
+
+Why not ``mcap.reader``: its seeking reader fails at once on a truncated file with a misleading error,
+its non-seeking reader raises bare ``struct.error`` / ``EndOfFile`` without saying where, and both build
+one Python object per message. Here the data section is read record by record in file order (so a stream
+such as stdin works too), every chunk's CRC is checked, the messages of a chunk are located with numpy
+(one vectorised pass when the chunk holds equal-sized messages, the common one-message-per-sample case),
+and damage is reported as a :class:`Damage` item with the byte offset where it starts. The caller yields
+all readable data first and raises afterwards.
+
+Record layout (MCAP spec): opcode u8, length u64, body. Message body: channel_id u16, sequence u32,
+log_time u64, publish_time u64, data.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import IO
+
+import numpy as np
+import zstandard
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
+OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
+_KNOWN = set(range(0x01, 0x10))
+_FOOTER_LEN = 9 + 20
+_STREAM_RECORD_LIMIT = 1 << 31  # no file size to check against: refuse records over 2 GiB
+_MSG_HEAD = 22  # channel_id, sequence, log_time, publish_time
+
+
+class McapFormatError(ValueError):
+    """A record that cannot be parsed; ``offset`` is where it starts in the file."""
+
+    def __init__(self, message: str, offset: int | None = None) -> None:
+        super().__init__(message)
+        self.offset = offset
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    """A channel and its schema (schema fields empty when the channel has none)."""
+
+    id: int
+    topic: str
+    message_encoding: str
+    metadata: dict[str, str]
+    schema_name: str = ""
+    schema_encoding: str = ""
+    schema_data: bytes = b""
+
+
+@dataclass
+class Messages:
+    """Messages of one channel from one chunk, in file order, as offsets into one buffer.
+
+    ``buf[offset[i] : offset[i] + size[i]]`` is message i's data; ``log_time`` its log time (ns).
+    """
+
+    channel_id: int
+    buf: bytes
+    offset: np.ndarray
+    size: np.ndarray
+    log_time: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.offset.shape[0])
+
+    def data(self, i: int) -> memoryview:
+        o = int(self.offset[i])
+        return memoryview(self.buf)[o : o + int(self.size[i])]
+
+    def uniform(self) -> np.ndarray | None:
+        """(n, size) uint8 view of all payloads when they all have the same size, else None."""
+        n = len(self)
+        if n == 0 or not (self.size == self.size[0]).all():
+            return None
+        size = int(self.size[0])
+        raw = np.frombuffer(self.buf, np.uint8)
+        o = self.offset
+        if n > 1 and (np.diff(o) == o[1] - o[0]).all() and o[1] - o[0] >= size:
+            stride = int(o[1] - o[0])
+            return np.lib.stride_tricks.as_strided(raw[int(o[0]) :], (n, size), (stride, 1), writeable=False)
+        return raw[o[:, None] + np.arange(size)]
+
+
+@dataclass(frozen=True)
+class Damage:
+    """Unreadable bytes starting at ``offset``; ``lost_from_ns`` is the first lost log time if known."""
+
+    offset: int
+    message: str
+    fatal: bool
+    lost_from_ns: int | None = None
+
+
+@dataclass
+class Summary:
+    channels: dict[int, ChannelInfo] = field(default_factory=dict)
+    message_counts: dict[int, int] | None = None
+    message_start_ns: int | None = None
+    message_end_ns: int | None = None
+
+
+# --------------------------------------------------------------------------------------------------
+# record bodies
+
+
+def _u16(b, o):
+    return struct.unpack_from("<H", b, o)[0]
+
+
+def _u32(b, o):
+    return struct.unpack_from("<I", b, o)[0]
+
+
+def _u64(b, o):
+    return struct.unpack_from("<Q", b, o)[0]
+
+
+def _str(b, o) -> tuple[str, int]:
+    n = _u32(b, o)
+    o += 4
+    if o + n > len(b):
+        raise McapFormatError("string runs past the end of its record")
+    return bytes(b[o : o + n]).decode("utf-8"), o + n
+
+
+def _bytes(b, o) -> tuple[bytes, int]:
+    n = _u32(b, o)
+    o += 4
+    if o + n > len(b):
+        raise McapFormatError("byte array runs past the end of its record")
+    return bytes(b[o : o + n]), o + n
+
+
+def _str_map(b, o) -> tuple[dict[str, str], int]:
+    n = _u32(b, o)
+    o += 4
+    end = o + n
+    if end > len(b):
+        raise McapFormatError("map runs past the end of its record")
+    out = {}
+    while o < end:
+        k, o = _str(b, o)
+        v, o = _str(b, o)
+        out[k] = v
+    return out, o
+
+
+def parse_schema(b) -> tuple[int, str, str, bytes]:
+    sid = _u16(b, 0)
+    name, o = _str(b, 2)
+    enc, o = _str(b, o)
+    data, o = _bytes(b, o)
+    return sid, name, enc, data
+
+
+def parse_channel(b) -> tuple[int, int, str, str, dict[str, str]]:
+    cid = _u16(b, 0)
+    sid = _u16(b, 2)
+    topic, o = _str(b, 4)
+    enc, o = _str(b, o)
+    meta, o = _str_map(b, o)
+    return cid, sid, topic, enc, meta
+
+
+def parse_metadata(b) -> tuple[str, dict[str, str]]:
+    name, o = _str(b, 0)
+    meta, _ = _str_map(b, o)
+    return name, meta
+
+
+class _Registry:
+    """Schemas and channels seen so far; turns channel records into :class:`ChannelInfo`."""
+
+    def __init__(self) -> None:
+        self.schemas: dict[int, tuple[str, str, bytes]] = {}
+        self.channels: dict[int, ChannelInfo] = {}
+
+    def add_schema(self, body) -> None:
+        sid, name, enc, data = parse_schema(body)
+        self.schemas[sid] = (name, enc, data)
+
+    def add_channel(self, body) -> ChannelInfo | None:
+        cid, sid, topic, enc, meta = parse_channel(body)
+        if cid in self.channels:
+            return None
+        name, senc, data = self.schemas.get(sid, ("", "", b""))
+        info = ChannelInfo(cid, topic, enc, meta, name, senc, data)
+        self.channels[cid] = info
+        return info
+
+
+# --------------------------------------------------------------------------------------------------
+# chunk contents
+
+
+def _scan_records(
+    data: bytes, pos: int, reg: _Registry, new: list[ChannelInfo], stop_at_message: bool
+) -> tuple[list[int], int]:
+    """Walk the records of a chunk from ``pos``; return message positions and where the walk stopped.
+
+    With ``stop_at_message`` the walk stops at the first message record, so that the caller can try the
+    vectorised path for the rest of the chunk.
+    """
+    end = len(data)
+    msgs: list[int] = []
+    unpack = struct.unpack_from
+    while pos + 9 <= end:
+        op = data[pos]
+        (ln,) = unpack("<Q", data, pos + 1)
+        nxt = pos + 9 + ln
+        if nxt > end:
+            break
+        if op == OP_MESSAGE:
+            if stop_at_message:
+                break
+            if ln < _MSG_HEAD:
+                raise McapFormatError(f"message record of length {ln} is shorter than its header")
+            msgs.append(pos)
+        elif op == OP_SCHEMA:
+            reg.add_schema(memoryview(data)[pos + 9 : nxt])
+        elif op == OP_CHANNEL:
+            info = reg.add_channel(memoryview(data)[pos + 9 : nxt])
+            if info is not None:
+                new.append(info)
+        pos = nxt
+    return msgs, pos
+
+
+def _uniform_tail(data: bytes, pos: int) -> np.ndarray | None:
+    """Record positions if every record from ``pos`` to the end is a message of one length."""
+    end = len(data)
+    if pos + 9 > end or data[pos] != OP_MESSAGE:
+        return None
+    stride = 9 + _u64(data, pos + 1)
+    if stride < 9 + _MSG_HEAD or (end - pos) % stride:
+        return None
+    n = (end - pos) // stride
+    raw = np.frombuffer(data, np.uint8, n * stride, pos).reshape(n, stride)
+    if not (raw[:, 0] == OP_MESSAGE).all():
+        return None
+    if not (np.ascontiguousarray(raw[:, 1:9]).view("<u8")[:, 0] == stride - 9).all():
+        return None
+    return pos + stride * np.arange(n, dtype=np.int64)
+
+
+def split_chunk(data: bytes, reg: _Registry) -> tuple[list[ChannelInfo], dict[int, Messages], bool]:
+    """Records of a decompressed chunk: new channels, messages by channel, and whether all was parsed.
+
+    A chunk that is only equal-sized messages after its leading schema/channel records (one message
+    per sample from one publisher) is located in one numpy pass; any other mix is walked record by
+    record.
+    """
+    new: list[ChannelInfo] = []
+    end = len(data)
+    _, pos = _scan_records(data, 0, reg, new, stop_at_message=True)
+    p: np.ndarray | None = None
+    if pos < end:
+        p = _uniform_tail(data, pos)
+        if p is not None:
+            pos = end
+        else:
+            msgs, pos = _scan_records(data, pos, reg, new, stop_at_message=False)
+            p = np.asarray(msgs, np.int64)
+    complete = pos >= end
+    out: dict[int, Messages] = {}
+    if p is None or len(p) == 0:
+        return new, out, complete
+    raw = np.frombuffer(data, np.uint8)
+    length = raw[p[:, None] + np.arange(1, 9)].view("<u8")[:, 0].astype(np.int64)
+    cid = raw[p[:, None] + np.arange(9, 11)].view("<u2")[:, 0]
+    log_time = raw[p[:, None] + np.arange(15, 23)].view("<u8")[:, 0].astype(np.int64)
+    offset = p + 9 + _MSG_HEAD
+    size = length - _MSG_HEAD
+    first = cid[0]
+    if (cid == first).all():
+        out[int(first)] = Messages(int(first), data, offset, size, log_time)
+        return new, out, complete
+    for c in np.unique(cid):
+        sel = cid == c
+        out[int(c)] = Messages(int(c), data, offset[sel], size[sel], log_time[sel])
+    return new, out, complete
+
+
+def _chunk_header(body) -> tuple[int, int, int, str, int]:
+    """(message_start_time, uncompressed_size, uncompressed_crc, compression, records offset)."""
+    start_time = _u64(body, 0)
+    usize = _u64(body, 16)
+    crc = _u32(body, 24)
+    comp, o = _str(body, 28)
+    _u64(body, o)  # records length: the records run to the end of the body (checked by the CRC)
+    return start_time, usize, crc, comp, o + 8
+
+
+def _decompress(comp: str, payload, usize: int, partial: bool) -> bytes:
+    if comp == "":
+        return bytes(payload)
+    if comp == "zstd":
+        if partial:
+            return zstandard.ZstdDecompressor().decompressobj().decompress(bytes(payload))
+        out = zstandard.ZstdDecompressor().decompress(payload, max_output_size=usize)
+        return out
+    if comp == "lz4":
+        try:
+            import lz4.frame
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise McapFormatError("chunk uses lz4 compression and the lz4 package is not installed") from exc
+        return lz4.frame.decompress(bytes(payload))
+    raise McapFormatError(f"unsupported chunk compression {comp!r}")
+
+
+# --------------------------------------------------------------------------------------------------
+# file-order reading
+
+
+class _Input:
+    """A binary stream with exact reads and a byte position."""
+
+    def __init__(self, f: IO[bytes]) -> None:
+        self.f = f
+        self.pos = 0
+        self.size: int | None = None
+        try:
+            if f.seekable():
+                here = f.tell()
+                self.size = f.seek(0, os.SEEK_END)
+                f.seek(here)
+        except (OSError, ValueError):
+            self.size = None
+
+    def read(self, n: int) -> bytes:
+        data = self.f.read(n)
+        if data is None:
+            data = b""
+        while len(data) < n:
+            more = self.f.read(n - len(data))
+            if not more:
+                break
+            data += more
+        self.pos += len(data)
+        return data
+
+
+def read_items(f: IO[bytes], *, validate_crcs: bool = True) -> Iterator[ChannelInfo | Messages | Damage]:
+    """Everything in the data section in file order: channels, message batches, and damage found.
+
+    A non-fatal :class:`Damage` (a chunk with a bad CRC or undecodable data) is followed by the rest of
+    the file; a fatal one (truncation, a record that cannot be framed) ends the iteration. Raises
+    :class:`McapFormatError` only for input that is not MCAP at all (empty, wrong magic).
+    """
+    inp = _Input(f)
+    magic = inp.read(8)
+    if len(magic) == 0:
+        raise McapFormatError("the file is empty", 0)
+    if magic != MAGIC:
+        if len(magic) < 8 and MAGIC.startswith(magic):
+            yield Damage(0, "the file ends inside the MCAP magic", True)
+            return
+        raise McapFormatError("not an MCAP file (the first bytes are not the MCAP magic)", 0)
+    reg = _Registry()
+    crc = zlib.crc32(magic) if validate_crcs else 0
+    first_odd: int | None = None
+    pending: list[tuple[int, int, int, bytes]] = []  # unchunked messages: (cid, log_time, pos, data)
+
+    def flush_pending() -> Iterator[Messages]:
+        by: dict[int, list] = {}
+        for cid, lt, _p, d in pending:
+            by.setdefault(cid, []).append((lt, d))
+        pending.clear()
+        for cid, rows in by.items():
+            buf = b"".join(d for _, d in rows)
+            size = np.array([len(d) for _, d in rows], np.int64)
+            offset = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64)
+            yield Messages(cid, buf, offset, size, np.array([lt for lt, _ in rows], np.int64))
+
+    while True:
+        at = inp.pos
+        head = inp.read(9)
+        if len(head) < 9:
+            yield from flush_pending()
+            what = "without a footer (the recording was not finished, or it is truncated)"
+            yield Damage(at, f"the file ends at byte {inp.pos} {what}", True)
+            return
+        op, ln = struct.unpack("<BQ", head)
+        limit = _STREAM_RECORD_LIMIT if inp.size is None else inp.size - inp.pos
+        if op not in _KNOWN and op < 0x80:
+            yield from flush_pending()
+            yield Damage(at, f"unknown record opcode 0x{op:02x} at byte {at}", True)
+            return
+        if ln > limit:
+            yield from flush_pending()
+            if op == OP_CHUNK and inp.size is not None:
+                yield from _partial_chunk(inp, at, reg)
+                return
+            yield Damage(at, f"record at byte {at} claims {ln} bytes, more than the file holds", True)
+            return
+        body = inp.read(ln)
+        if len(body) < ln:
+            yield from flush_pending()
+            if op == OP_CHUNK:
+                yield from _partial_chunk_body(body, at, reg, inp.pos)
+                return
+            yield Damage(at, f"the file ends at byte {inp.pos}, inside a record starting at byte {at}", True)
+            return
+        if op == OP_DATA_END:
+            yield from flush_pending()
+            if validate_crcs and ln >= 4:
+                expected = _u32(body, 0)
+                if expected and expected != crc:
+                    where = f"first suspicious record at byte {first_odd}" if first_odd else "somewhere before"
+                    yield Damage(first_odd or 8, f"data section CRC mismatch ({where} byte {at})", True)
+            return
+        if validate_crcs:
+            crc = zlib.crc32(body, zlib.crc32(head, crc))
+        try:
+            if op == OP_MESSAGE:
+                if ln < _MSG_HEAD:
+                    raise McapFormatError(f"message record of length {ln} is shorter than its header")
+                cid = _u16(body, 0)
+                pending.append((cid, _u64(body, 6), at, body[_MSG_HEAD:]))
+                if len(pending) >= 4096:
+                    yield from flush_pending()
+                continue
+            yield from flush_pending()
+            if op == OP_CHUNK:
+                yield from _chunk(body, at, reg, validate_crcs)
+            elif op == OP_SCHEMA:
+                reg.add_schema(body)
+            elif op == OP_CHANNEL:
+                info = reg.add_channel(body)
+                if info is not None:
+                    yield info
+            elif op == OP_FOOTER:
+                return
+            elif op not in _KNOWN and first_odd is None:
+                first_odd = at
+        except (McapFormatError, struct.error, UnicodeDecodeError) as exc:
+            yield from flush_pending()
+            yield Damage(at, f"record at byte {at} cannot be parsed ({_reason(exc)})", True)
+            return
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return text
+
+
+def _chunk(body: bytes, at: int, reg: _Registry, validate_crcs: bool) -> Iterator[ChannelInfo | Messages | Damage]:
+    start_time, usize, crc, comp, o = _chunk_header(body)
+    try:
+        data = _decompress(comp, memoryview(body)[o:], usize, partial=False)
+    except (zstandard.ZstdError, McapFormatError, RuntimeError, ValueError) as exc:
+        yield Damage(at, f"chunk at byte {at} cannot be decompressed ({_reason(exc)})", False, start_time)
+        return
+    if len(data) != usize:
+        yield Damage(at, f"chunk at byte {at} decompresses to {len(data)} bytes, not {usize}", False, start_time)
+        return
+    if validate_crcs and crc and zlib.crc32(data) != crc:
+        yield Damage(at, f"chunk at byte {at} fails its CRC check", False, start_time)
+        return
+    try:
+        new, msgs, complete = split_chunk(data, reg)
+    except (McapFormatError, struct.error, UnicodeDecodeError, IndexError) as exc:
+        yield Damage(at, f"chunk at byte {at} holds unparsable records ({_reason(exc)})", False, start_time)
+        return
+    yield from new
+    yield from msgs.values()
+    if not complete:
+        yield Damage(at, f"chunk at byte {at} ends inside a record", False, start_time)
+
+
+def _partial_chunk(inp: _Input, at: int, reg: _Registry) -> Iterator[ChannelInfo | Messages | Damage]:
+    body = inp.f.read()
+    inp.pos += len(body)
+    yield from _partial_chunk_body(body, at, reg, inp.pos)
+
+
+def _partial_chunk_body(body: bytes, at: int, reg: _Registry, end: int) -> Iterator[ChannelInfo | Messages | Damage]:
+    """Recover the complete records at the start of a chunk cut off by the end of the file."""
+    msg = f"the file ends at byte {end}, inside the chunk starting at byte {at}"
+    try:
+        start_time, usize, _crc, comp, o = _chunk_header(body)
+        data = _decompress(comp, memoryview(body)[o:], usize, partial=True)
+        new, msgs, _ = split_chunk(data, reg)
+    except (McapFormatError, struct.error, UnicodeDecodeError, IndexError, zstandard.ZstdError, ValueError):
+        yield Damage(at, msg, True)
+        return
+    yield from new
+    yield from msgs.values()
+    n = sum(len(m) for m in msgs.values())
+    yield Damage(at, f"{msg} ({n} messages of it recovered)", True, start_time)
+
+
+# --------------------------------------------------------------------------------------------------
+# summary
+
+
+def read_summary(f: IO[bytes]) -> Summary | None:
+    """The summary section of a finished file, or None when absent, unreadable or failing its CRC."""
+    try:
+        size = f.seek(0, os.SEEK_END)
+        if size < 8 + _FOOTER_LEN + 8:
+            return None
+        f.seek(size - 8 - _FOOTER_LEN)
+        tail = f.read(_FOOTER_LEN + 8)
+        if tail[-8:] != MAGIC or tail[0] != OP_FOOTER:
+            return None
+        summary_start, _offset_start, summary_crc = struct.unpack_from("<QQI", tail, 9)
+        if summary_start == 0 or summary_start >= size:
+            return None
+        f.seek(summary_start)
+        data = f.read(size - 8 - _FOOTER_LEN - summary_start)
+        if summary_crc:
+            crc = zlib.crc32(tail[:9 + 16], zlib.crc32(data))
+            if crc != summary_crc:
+                return None
+        reg = _Registry()
+        out = Summary()
+        pos = 0
+        chans = []
+        while pos + 9 <= len(data):
+            op, ln = struct.unpack_from("<BQ", data, pos)
+            body = memoryview(data)[pos + 9 : pos + 9 + ln]
+            if len(body) < ln:
+                return None
+            if op == OP_SCHEMA:
+                reg.add_schema(body)
+            elif op == OP_CHANNEL:
+                chans.append(body)
+            elif op == OP_STATISTICS:
+                out.message_start_ns = _u64(body, 8 + 2 + 4 * 4)
+                out.message_end_ns = _u64(body, 8 + 2 + 4 * 4 + 8)
+                o = 8 + 2 + 4 * 4 + 16
+                n = _u32(body, o)
+                o += 4
+                counts = {}
+                for _ in range(n // 10):
+                    cid, cnt = struct.unpack_from("<HQ", body, o)
+                    counts[cid] = cnt
+                    o += 10
+                out.message_counts = counts
+            pos += 9 + ln
+        for body in chans:
+            reg.add_channel(body)
+        out.channels = reg.channels
+        return out
+    except (OSError, ValueError, struct.error, McapFormatError, UnicodeDecodeError):
+        return None
+    finally:
+        try:
+            f.seek(0)
+        except (OSError, ValueError):
+            pass
+
+

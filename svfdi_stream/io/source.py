@@ -1,0 +1,438 @@
+"""Plant outputs from one topic of an MCAP recording, as sample blocks with integer-ns time.
+
+A :class:`Recording` picks the topic (automatically when only one topic holds plant outputs in one of
+the supported encodings), learns the channel names and the nominal sample period ``period_ns`` from the
+first messages, and then streams :class:`SampleBlock` objects ``(t_ns (n,) int64, y (n, p) float64)``
+with :class:`~svfdi_stream.results.StreamEvent` items in between:
+
+- ``gap``: an interval over 1.5 periods, time going backwards, or unreadable data in between; the
+  consumer restarts its windows there (nothing is interpolated);
+- ``warning``: duplicated time stamps (the later sample is dropped), intervals under half a period
+  (irregular sampling; kept), NaN/inf samples (kept: the engine handles them), empty messages (skipped).
+
+Intervals within [0.5, 1.5] periods are accepted as jitter. Blocks hold at most ``block_size`` samples
+and the times inside a block strictly increase.
+
+The data is read in file order by a non-seeking reader with every CRC checked (:mod:`.mcapfile`), so a
+damaged file gives every message before the damage; then :class:`RecordingError` names the file and the
+byte offset where the damage starts. :meth:`Recording.from_stream` reads a stream such as stdin.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from typing import IO
+
+import numpy as np
+
+from svfdi_stream.errors import RecordingError
+from svfdi_stream.io import decode as _decode
+from svfdi_stream.io.mcapfile import ChannelInfo, Damage, McapFormatError, Messages, read_items, read_summary
+from svfdi_stream.results import StreamEvent
+
+DEFAULT_BLOCK_SIZE = 8192
+GAP_FACTOR = 1.5  # an interval above GAP_FACTOR periods is a gap
+EARLY_FACTOR = 0.5  # an interval below EARLY_FACTOR periods is irregular sampling
+_PEEK_SAMPLES = 256
+
+
+@dataclass(frozen=True)
+class SampleBlock:
+    """Consecutive samples: ``t_ns`` (n,) int64 strictly increasing, ``y`` (n, p) float64."""
+
+    t_ns: np.ndarray
+    y: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+
+def _decoder_class(encoding: str) -> type[_decode.Decoder]:
+    if encoding == "batch":
+        return _decode.BatchDecoder
+    if encoding == "json":
+        return _decode.JsonDecoder
+    from svfdi_stream.io import cdr
+
+    return cdr.JointStateDecoder if encoding == "ros2-jointstate" else cdr.ArrayDecoder
+
+
+class Recording:
+    """One topic of an MCAP recording as plant-output samples.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The MCAP file.
+    topic : str, optional
+        The topic; found automatically when only one topic carries plant outputs.
+    field : str, optional
+        Which field holds the samples: for JointState ``position`` (default), ``velocity`` or
+        ``effort``; for JSON the key of the values (default ``values``). Other encodings have one.
+    channels : sequence of str, optional
+        For recordings that name their channels: the channels to take, in this order (a selection).
+        For ``Float64MultiArray`` without names: the names of its columns.
+
+    Attributes
+    ----------
+    path, topic : str
+    encoding : str
+        One of ``"batch"``, ``"ros2-jointstate"``, ``"ros2-array"``, ``"json"``.
+    channels : tuple of str
+        Channel names in column order.
+    period_ns : int
+        Nominal sample period (carried by the batch and JSON-batch schemas, else the median interval of
+        the first samples); 0 when the topic has a single sample.
+
+    Examples
+    --------
+    >>> rec = Recording("run.mcap")                                      # doctest: +SKIP
+    >>> for item in rec.blocks():                                        # doctest: +SKIP
+    ...     if isinstance(item, SampleBlock): monitor.update(item.y, item.t_ns)
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        topic: str | None = None,
+        field: str | None = None,
+        channels: Iterable[str] | None = None,
+    ) -> None:
+        self.path = os.fspath(path)
+        try:
+            f = open(self.path, "rb")  # noqa: SIM115 - closed below
+        except OSError as exc:
+            raise RecordingError(f"cannot open: {exc.strerror or exc}", file=self.path) from None
+        with f:
+            summary = read_summary(f)
+            if summary is not None:
+                found = list(summary.channels.values())
+                counts = summary.message_counts
+            else:  # not finished or damaged: find the channels by reading it through
+                found = [item for item in self._guarded(read_items(f)) if isinstance(item, ChannelInfo)]
+                counts = None
+        self._counts = counts
+        self._stream = False
+        self._setup(found, topic, field, channels)
+        self._peek(self._items())
+
+    @classmethod
+    def from_stream(
+        cls,
+        fileobj: IO[bytes],
+        *,
+        topic: str | None = None,
+        field: str | None = None,
+        channels: Iterable[str] | None = None,
+        name: str = "<stdin>",
+    ) -> Recording:
+        """A recording read once, in file order, from a binary stream (e.g. ``sys.stdin.buffer``).
+
+        Without ``topic``, the candidates are the channels announced before the first message.
+        :meth:`blocks` can then be iterated once.
+        """
+        self = cls.__new__(cls)
+        self.path = name
+        self._counts = None
+        self._stream = True
+        self._once: Iterator | None = None
+        live = self._guarded(read_items(fileobj))
+        seen: list = []
+        found: list[ChannelInfo] = []
+        for item in live:
+            seen.append(item)
+            if isinstance(item, ChannelInfo):
+                found.append(item)
+            elif isinstance(item, Messages | Damage):
+                break
+        replay = iter(seen)
+
+        def items() -> Iterator:
+            yield from replay
+            yield from live
+
+        rest = items()
+        self._setup(found, topic, field, channels)
+        buffered: list = []
+
+        def tee() -> Iterator:
+            for item in rest:
+                buffered.append(item)
+                yield item
+
+        self._peek(tee())
+
+        def again() -> Iterator:
+            yield from buffered
+            yield from rest
+
+        self._once = again()
+        return self
+
+    # ----------------------------------------------------------------------------------------------
+
+    def _guarded(self, items: Iterator) -> Iterator:
+        try:
+            yield from items
+        except McapFormatError as exc:
+            raise RecordingError(str(exc), file=self.path) from None
+
+    def _items(self) -> Iterator:
+        if self._stream:
+            if self._once is None:
+                raise RecordingError("a stream can be read only once", file=self.path)
+            once, self._once = self._once, None
+            return once
+
+        def gen() -> Iterator:
+            with open(self.path, "rb") as f:
+                yield from self._guarded(read_items(f))
+
+        return gen()
+
+    def _setup(self, found: list[ChannelInfo], topic: str | None, field: str | None, channels) -> None:
+        if not found:
+            raise RecordingError("the recording holds no channels", file=self.path)
+        supported = [c for c in found if _decode.encoding_of(c)]
+        if topic is None:
+            topics = sorted({c.topic for c in supported})
+            if len(topics) != 1:
+                if topics:
+                    raise RecordingError(
+                        f"{len(topics)} topics hold plant outputs, choose one: {', '.join(topics)}",
+                        file=self.path,
+                    )
+                listed = ", ".join(_decode.describe(c) for c in found)
+                raise RecordingError(
+                    f"no topic in a supported encoding ({', '.join(_decode.ENCODINGS)}); topics: {listed}",
+                    file=self.path,
+                )
+            topic = topics[0]
+        mine = [c for c in found if c.topic == topic]
+        if not mine:
+            listed = ", ".join(sorted({c.topic for c in found}))
+            raise RecordingError(f"no such topic; topics: {listed}", file=self.path, topic=topic)
+        ch = mine[0]
+        encoding = _decode.encoding_of(ch)
+        if encoding is None:
+            raise RecordingError(
+                f"unsupported message encoding {ch.message_encoding!r} with schema "
+                f"{ch.schema_name or 'none'!r} ({ch.schema_encoding or 'no schema encoding'}); supported: "
+                "svfdi.SampleBatch (protobuf), sensor_msgs/msg/JointState and std_msgs/msg/Float64MultiArray "
+                "(cdr), json",
+                file=self.path,
+                topic=topic,
+            )
+        self.topic = topic
+        self.encoding = encoding
+        self._ids = {c.id for c in mine if _decode.encoding_of(c) == encoding}
+        cls = _decoder_class(encoding)
+        if field is not None and cls.default_field and field != cls.default_field and encoding != "json":
+            allowed = getattr(cls, "fields", (cls.default_field,))
+            if field not in allowed:
+                raise RecordingError(
+                    f"no field {field!r} in {ch.schema_name or encoding} (fields: {', '.join(allowed)})",
+                    file=self.path,
+                    topic=topic,
+                    field=field,
+                )
+        self._channel = ch
+        self._field = field
+        self._select = tuple(channels) if channels is not None else None
+        self._decoder = self._new_decoder()
+
+    def _new_decoder(self) -> _decode.Decoder:
+        dec = _decoder_class(self.encoding)(self.path, self._channel, self._field)
+        if self.encoding == "ros2-array" and self._select is not None:
+            dec.arg_channels = self._select
+        return dec
+
+    def _peek(self, items: Iterator) -> None:
+        """Decode the first samples: channel names and the nominal period."""
+        dec = self._decoder
+        times: list[np.ndarray] = []
+        n = 0
+        messages = 0
+        for item in items:
+            if isinstance(item, Messages) and item.channel_id in self._ids:
+                messages += len(item)
+                t, _ = dec.decode(item)
+                times.append(t)
+                n += len(t)
+                if n >= _PEEK_SAMPLES and dec.channels is not None:
+                    break
+            elif isinstance(item, Damage) and item.fatal:
+                break
+        if dec.channels is None:
+            if messages:
+                raise RecordingError(f"all {messages} messages are empty", file=self.path, topic=self.topic)
+            raise RecordingError("the topic has no messages", file=self.path, topic=self.topic)
+        self._columns = self._column_index(dec.channels)
+        self.channels = tuple(dec.channels[i] for i in self._columns) if self._columns is not None else dec.channels
+        t = np.concatenate(times) if times else np.empty(0, np.int64)
+        if dec.period_ns:
+            self.period_ns = int(dec.period_ns)
+        else:
+            d = np.diff(t)
+            d = d[d > 0]
+            self.period_ns = int(np.median(d)) if d.size else 0
+        self._decoder = self._new_decoder()
+
+    def _column_index(self, names: tuple[str, ...]) -> list[int] | None:
+        if self._select is None or getattr(self._decoder, "named_by_argument", False):
+            return None
+        missing = [c for c in self._select if c not in names]
+        if missing:
+            raise RecordingError(
+                f"no channel {', '.join(missing)} in the recording (channels: {', '.join(names)})",
+                file=self.path,
+                topic=self.topic,
+                field="channels",
+            )
+        idx = [names.index(c) for c in self._select]
+        return None if idx == list(range(len(names))) else idx
+
+    # ----------------------------------------------------------------------------------------------
+
+    def blocks(self, block_size: int = DEFAULT_BLOCK_SIZE) -> Iterator[SampleBlock | StreamEvent]:
+        """Stream the topic as :class:`SampleBlock` items with :class:`StreamEvent` items between them.
+
+        Raises
+        ------
+        RecordingError
+            After everything readable was yielded, when the file is damaged (naming the byte offset),
+            or at the first message that contradicts the earlier ones (channel count or names).
+        """
+        if block_size < 1:
+            raise ValueError("block_size must be >= 1")
+        dec = self._new_decoder()
+        check = _TimeCheck(self.period_ns, block_size)
+        damage: Damage | None = None
+        seen = 0
+        for item in self._items():
+            if isinstance(item, Messages):
+                if item.channel_id not in self._ids:
+                    continue
+                seen += len(item)
+                empty_before = dec.empty
+                t, y = dec.decode(item)
+                if dec.empty > empty_before:
+                    n_empty = dec.empty - empty_before
+                    at = int(item.log_time[0])
+                    yield StreamEvent("warning", at, f"{n_empty} empty messages skipped on {self.topic}")
+                if not len(t):
+                    continue
+                if self._columns is not None:
+                    y = y[:, self._columns]
+                yield from check.feed(t, y)
+            elif isinstance(item, ChannelInfo):
+                if item.topic == self.topic and _decode.encoding_of(item) == self.encoding:
+                    self._ids.add(item.id)
+            elif isinstance(item, Damage):
+                damage = damage or item
+                at = item.lost_from_ns if item.lost_from_ns is not None else check.last_ns
+                yield StreamEvent("gap", int(at or 0), f"unreadable data in {self.path}: {item.message}")
+                check.restart()
+                if item.fatal:
+                    break
+        if damage is None and self._counts is not None:
+            expected = sum(self._counts.get(i, 0) for i in self._ids)
+            if seen != expected:
+                damage = Damage(0, f"{seen} messages read where the summary lists {expected}", True)
+        if damage is not None:
+            raise RecordingError(
+                f"damaged from byte {damage.offset}: {damage.message}; everything before it was read",
+                file=self.path,
+                topic=self.topic,
+            )
+
+    def read_all(self) -> tuple[np.ndarray, np.ndarray, list[StreamEvent]]:
+        """All samples and events at once: ``(t_ns (N,), y (N, p), events)`` (raises like :meth:`blocks`)."""
+        ts, ys, events = [], [], []
+        for item in self.blocks():
+            if isinstance(item, SampleBlock):
+                ts.append(item.t_ns)
+                ys.append(item.y)
+            else:
+                events.append(item)
+        p = len(self.channels)
+        t = np.concatenate(ts) if ts else np.empty(0, np.int64)
+        return t, np.concatenate(ys) if ys else np.empty((0, p)), events
+
+    def __repr__(self) -> str:
+        return (
+            f"Recording({self.path!r}, topic={self.topic!r}, encoding={self.encoding!r}, "
+            f"channels={self.channels!r}, period_ns={self.period_ns})"
+        )
+
+
+class _TimeCheck:
+    """Splits decoded samples into strictly increasing blocks and reports what is wrong with the times."""
+
+    def __init__(self, period_ns: int, block_size: int) -> None:
+        self.period_ns = period_ns
+        self.block_size = block_size
+        self.last_ns: int | None = None
+
+    def restart(self) -> None:
+        self.last_ns = None
+
+    def feed(self, t: np.ndarray, y: np.ndarray) -> Iterator[SampleBlock | StreamEvent]:
+        t = np.asarray(t, np.int64)
+        if self.last_ns is None:
+            d = np.empty_like(t)
+            d[1:] = np.diff(t)
+            d[0] = self.period_ns or 1
+        else:
+            d = np.diff(t, prepend=np.int64(self.last_ns))
+        dup = d == 0
+        if dup.any():
+            msg = f"{int(dup.sum())} samples with a repeated time stamp dropped"
+            yield StreamEvent("warning", int(t[dup.argmax()]), msg)
+            keep = ~dup
+            t, y, d = t[keep], y[keep], d[keep]
+            if not len(t):
+                return
+        bad = ~np.isfinite(y)
+        if bad.any():
+            rows = bad.any(axis=1)
+            yield StreamEvent(
+                "warning", int(t[rows.argmax()]), f"{int(rows.sum())} samples with NaN or inf values"
+            )
+        per = self.period_ns
+        if per > 0:
+            brk = (d < 0) | (d > GAP_FACTOR * per)
+            early = (d > 0) & (d < EARLY_FACTOR * per)
+            if early.any():
+                yield StreamEvent(
+                    "warning",
+                    int(t[early.argmax()]),
+                    f"irregular sampling: {int(early.sum())} intervals under half the period of {per} ns",
+                )
+        else:
+            brk = d < 0
+        if self.last_ns is None and len(brk):
+            brk[0] = False
+        cuts = np.flatnonzero(brk)
+        start = 0
+        for c in [*cuts.tolist(), len(t)]:
+            if c > start:
+                yield from self._blocks(t[start:c], y[start:c])
+            if c < len(t):
+                step = int(d[c])
+                if step < 0:
+                    msg = f"time goes backwards by {-step} ns; windows restart"
+                else:
+                    msg = f"gap of {step} ns ({step / per:.1f} periods); windows restart"
+                yield StreamEvent("gap", int(t[c]), msg)
+            start = c
+        self.last_ns = int(t[-1])
+
+    def _blocks(self, t: np.ndarray, y: np.ndarray) -> Iterator[SampleBlock]:
+        bs = self.block_size
+        for i in range(0, len(t), bs):
+            yield SampleBlock(t[i : i + bs], np.ascontiguousarray(y[i : i + bs]))
+
