@@ -1,0 +1,373 @@
+"""Numba kernels of the streaming Hankel SVD engine (private; the public wrapper is ``engine.WindowSVD``).
+
+Symbols. p channels, L block rows, K columns, n = pL, N = L + K - 1 samples per window, r wanted singular
+values, m = r + g tracked directions (g guard vectors). The window that starts at sample s has the block
+Hankel H(s) (n × K) and the Gram G(s) = H Hᵀ (n × n), whose p × p blocks are lag products
+
+    G_ij(s) = R_{j-i}(s + i)   (j >= i, transposed below the diagonal),
+    R_d(u)  = Σ_{c<K} y[u + c] y[u + c + d]ᵀ.
+
+So G is never stored: ``hist[d, u mod L]`` holds R_d(u) for the L start times u the current window needs,
+and one new sample costs only the L new lag products (each a rank-2 sliding update of the previous one).
+The tracked subspace Q (n × m, orthonormal) is kept with Z = G Q, A = Qᵀ Z and S = Zᵀ Z; when the window
+slides, G changes by a aᵀ - b bᵀ (a the newest column of H, b the one that left) and so
+
+    Z += a (Qᵀa)ᵀ - b (Qᵀb)ᵀ,   A += (Qᵀa)(Qᵀa)ᵀ - (Qᵀb)(Qᵀb)ᵀ,   S updated alike,
+
+all O(n m) per sample. At each window the Ritz pairs (θ_i, V) of A give σ_i ≈ √θ_i, and a residual
+certificate (see ``_certify``) bounds |σ_i - √θ_i|; when it is too loose the subspace is improved by
+orthogonal iteration (Q ← orth(Z), Z ← G Q: the only O(n² m) step) until it passes, and if it still does
+not pass the window falls back to the exact SVD of H (LAPACK), which also restarts Q.
+
+State vectors (int ``ist``, float ``fst``) are indexed by the constants below.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from svfdi_stream.config import JIT
+
+EPS = 2.220446049250313e-16
+
+# integer state
+I_T = 0  # samples since reset (index of the next sample)
+I_LAST_BAD = 1  # index of the last non-finite sample, -1 if none
+I_DIRTY = 2  # 1: the lag products / Z must be rebuilt before use
+I_SINCE = 3  # samples since the last exact rebuild of the lag products
+I_WINDOWS = 4
+I_REBUILDS = 5
+I_ITERS = 6
+I_FALLBACKS = 7
+I_HAVE_Q = 8  # 1 once Q holds a subspace
+I_VALID = 9  # 1 when theta/V belong to the last emitted window
+N_ISTATE = 10
+# float state
+F_MASS_G = 0  # Σ (‖a‖² + ‖b‖²) since the last exact rebuild: round-off scale of the lag products
+F_MASS_Z = 1  # the same since Z was last recomputed as G Q
+N_FSTATE = 2
+
+
+@njit(**JIT)
+def _row(Nr, t, u):
+    """Ring row of sample u when t is the newest (mirrored storage: rows of the last Nr are contiguous)."""
+    return t % Nr + Nr - (t - u)
+
+
+@njit(**JIT)
+def _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm):
+    """Exact lag products of the window ending at t: first block row summed, the rest slid L times."""
+    N = L + K - 1
+    s = t - N + 1
+    b0 = _row(Nr, t, s)
+    Y = ring[b0 : b0 + N]
+    acc = np.zeros((p, p))
+    for d in range(L):
+        acc[:, :] = 0.0
+        for c in range(K):
+            for a in range(p):
+                ya = Y[c, a]
+                for b in range(p):
+                    acc[a, b] += ya * Y[c + d, b]
+        slot = s % L
+        hist[d, slot, :, :] = acc
+        nrm[d, slot] = np.sum(acc * acc)
+        for i in range(1, L - d):
+            u_old = i - 1
+            u_new = i - 1 + K
+            for a in range(p):
+                for b in range(p):
+                    acc[a, b] += Y[u_new, a] * Y[u_new + d, b] - Y[u_old, a] * Y[u_old + d, b]
+            slot = (s + i) % L
+            hist[d, slot, :, :] = acc
+            nrm[d, slot] = np.sum(acc * acc)
+
+
+@njit(**JIT)
+def _assemble_gram(hist, s, p, L, G):
+    for i in range(L):
+        for j in range(i, L):
+            blk = hist[j - i, (s + i) % L]
+            for a in range(p):
+                for b in range(p):
+                    G[i * p + a, j * p + b] = blk[a, b]
+                    G[j * p + b, i * p + a] = blk[a, b]
+
+
+@njit(**JIT)
+def _gram_stats(hist, nrm, s, p, L):
+    """trace(G) and ‖G‖_F² of the window starting at s, from the lag products."""
+    tr = 0.0
+    fro2 = 0.0
+    for i in range(L):
+        slot = (s + i) % L
+        for a in range(p):
+            tr += hist[0, slot, a, a]
+        fro2 += nrm[0, slot]
+        for d in range(1, L - i):
+            fro2 += 2.0 * nrm[d, slot]
+    return tr, fro2
+
+
+@njit(**JIT)
+def _refresh_products(G, Q, Z, A, S):
+    """Z = G Q, A = Qᵀ Z (symmetrised), S = Zᵀ Z."""
+    Z[:, :] = np.dot(G, Q)
+    A[:, :] = np.dot(Q.T, Z)
+    A[:, :] = 0.5 * (A + A.T)
+    S[:, :] = np.dot(Z.T, Z)
+
+
+@njit(**JIT)
+def _ritz(A, theta, V):
+    """Eigenpairs of the m × m projected matrix, largest first."""
+    w, v = np.linalg.eigh(0.5 * (A + A.T))
+    m = w.shape[0]
+    for k in range(m):
+        theta[k] = w[m - 1 - k]
+        V[:, k] = v[:, m - 1 - k]
+
+
+@njit(**JIT)
+def _certify(theta, V, S, r, tr_g, fro2, mass_g, mass_z, n, tol):
+    """Largest certified error bound of σ_1..σ_r, relative to σ_1, and the share due to round-off.
+
+    With U = Q V the Ritz vectors, ρ_i² = ‖G u_i - θ_i u_i‖² = (Vᵀ S V)_ii - θ_i². In the basis [U_r, U_g, Q⊥]
+    G has the diagonal blocks Θ_r, Θ_g, C and couplings B_r, B_g of norms ≤ ‖R_r‖_F, ‖R_g‖_F. The largest
+    eigenvalue of G off span(U_r) is at most μ = max(θ_{r+1}, λ_max(C)) + ‖R_g‖, with
+    λ_max(C) ≤ min(‖C‖_F, trace C), ‖C‖_F² = ‖G‖_F² - ‖Θ‖_F² - 2‖R‖_F², trace C = trace G - Σθ.
+    Then θ_i ≤ λ_i ≤ θ_i + 2ρ²/(η + √(η² + 4ρ²)) with η = θ_i - μ > 0 (Cauchy interlacing; Li & Li 2005),
+    ρ = ‖R_r‖_F. ``e_g`` widens every bound for the round-off of the sliding sums and of Z.
+    """
+    m = theta.shape[0]
+    th1 = max(theta[0], 0.0)
+    if not th1 > 0.0:
+        return 0.0, 0.0
+    e_g = 2.0 * EPS * (mass_g + mass_z) + 2.0 * n * EPS * np.sqrt(max(fro2, 0.0))
+    floor_s = 4.0 * EPS * (th1 * mass_z + m * th1 * th1)
+    rho_r2 = 0.0
+    rho_g2 = 0.0
+    rho_lo2 = 0.0
+    for i in range(m):
+        vi = V[:, i]
+        q = np.dot(vi, np.dot(S, vi)) - theta[i] * theta[i]
+        rho_lo2 += max(q - floor_s, 0.0)
+        q = max(q, 0.0) + floor_s
+        if i < r:
+            rho_r2 += q
+        else:
+            rho_g2 += q
+    sum_th = 0.0
+    sum_th2 = 0.0
+    for i in range(m):
+        sum_th += theta[i]
+        sum_th2 += theta[i] * theta[i]
+    c2 = fro2 - sum_th2 - 2.0 * rho_lo2 + 8.0 * n * EPS * fro2
+    c_fro = np.sqrt(max(c2, 0.0))
+    c_tr = max(tr_g - sum_th + 4.0 * n * EPS * abs(tr_g), 0.0)
+    c_max = min(c_fro, c_tr)
+    top = c_max
+    if m > r and theta[r] > top:
+        top = theta[r]
+    top += np.sqrt(rho_g2) + e_g
+    worst = 0.0
+    worst_round = 0.0
+    s1 = np.sqrt(th1)
+    for i in range(r):
+        th = max(theta[i], 0.0)
+        eta = th - e_g - top
+        if not eta > 0.0:
+            return np.inf, 0.0
+        delta = 2.0 * rho_r2 / (eta + np.sqrt(eta * eta + 4.0 * rho_r2))
+        sq = np.sqrt(th)
+        err = max(np.sqrt(th + delta + e_g) - sq, sq - np.sqrt(max(th - e_g, 0.0))) / s1
+        err_round = (np.sqrt(th + e_g) - sq) / s1
+        if err > worst:
+            worst = err
+        if err_round > worst_round:
+            worst_round = err_round
+    return worst, worst_round
+
+
+@njit(**JIT)
+def _exact_window(ring, Nr, t, p, L, K, m, Q, sig_out):
+    """Exact SVD of the window ending at t (the oracle path); restarts Q from its left vectors."""
+    N = L + K - 1
+    n = p * L
+    s = t - N + 1
+    b0 = _row(Nr, t, s)
+    flat = ring.reshape(-1)
+    H = np.empty((n, K))
+    for j in range(K):
+        off = (b0 + j) * p
+        for k in range(n):
+            H[k, j] = flat[off + k]
+    u, sv, _vt = np.linalg.svd(H, full_matrices=False)
+    Q[:, :] = u[:, :m]
+    for k in range(sig_out.shape[0]):
+        sig_out[k] = sv[k]
+
+
+@njit(**JIT)
+def update_kernel(
+    y, ring, Nr, p, L, K, r, hop, refresh, tol, max_iter,
+    ist, fst, hist, nrm, G, Q, Z, A, S, theta, V, out,
+):  # fmt: skip
+    """Consume the samples y (n_new × p); write one row of σ_1..σ_r per completed window into out.
+
+    Returns the number of windows written.
+    """
+    N = L + K - 1
+    n = p * L
+    m = Q.shape[1]
+    flat = ring.reshape(-1)
+    alpha = np.empty(m)
+    beta = np.empty(m)
+    za = np.empty(m)
+    zb = np.empty(m)
+    sig = np.empty(r)
+    n_out = 0
+    for k in range(y.shape[0]):
+        t = ist[I_T]
+        pos = t % Nr
+        bad = False
+        for c in range(p):
+            v = y[k, c]
+            ring[pos, c] = v
+            ring[pos + Nr, c] = v
+            if not np.isfinite(v):
+                bad = True
+        ist[I_T] = t + 1
+        if bad:
+            ist[I_LAST_BAD] = t
+            ist[I_DIRTY] = 1
+        if t < N - 1:
+            continue
+        s = t - N + 1
+        is_end = (t - (N - 1)) % hop == 0
+        if ist[I_DIRTY] == 1 or ist[I_SINCE] >= refresh:
+            if ist[I_LAST_BAD] >= s:  # a non-finite sample is still inside the window
+                if is_end:
+                    out[n_out, :] = np.nan
+                    n_out += 1
+                    ist[I_WINDOWS] += 1
+                    ist[I_VALID] = 0
+                continue
+            _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm)
+            ist[I_REBUILDS] += 1
+            ist[I_DIRTY] = 0
+            ist[I_SINCE] = 0
+            fst[F_MASS_G] = 0.0
+            if ist[I_HAVE_Q] == 1:
+                _assemble_gram(hist, s, p, L, G)
+                _refresh_products(G, Q, Z, A, S)
+                fst[F_MASS_Z] = 0.0
+        else:
+            # slide the lag products: R_d(u) = R_d(u-1) + y[u+K-1] y[t]ᵀ - y[u-1] y[u-1+d]ᵀ, u = s+L-1-d
+            rt = _row(Nr, t, t)
+            for d in range(L):
+                u = s + L - 1 - d
+                rn = _row(Nr, t, u + K - 1)
+                ro = _row(Nr, t, u - 1)
+                ro2 = ro + d
+                src = hist[d, (u - 1) % L]
+                dst = hist[d, u % L]
+                acc = 0.0
+                for a in range(p):
+                    yn = ring[rn, a]
+                    yo = ring[ro, a]
+                    for b in range(p):
+                        val = src[a, b] + yn * ring[rt, b] - yo * ring[ro2, b]
+                        dst[a, b] = val
+                        acc += val * val
+                nrm[d, u % L] = acc
+            ist[I_SINCE] += 1
+            # rank-2 change of G: + a aᵀ - b bᵀ with a = newest column, b = the column that left
+            oa = _row(Nr, t, t - L + 1) * p
+            ob = _row(Nr, t, s - 1) * p
+            aa = 0.0
+            bb = 0.0
+            ab = 0.0
+            for i in range(n):
+                av = flat[oa + i]
+                bv = flat[ob + i]
+                aa += av * av
+                bb += bv * bv
+                ab += av * bv
+            fst[F_MASS_G] += aa + bb
+            if ist[I_HAVE_Q] == 1:
+                alpha[:] = 0.0
+                beta[:] = 0.0
+                za[:] = 0.0
+                zb[:] = 0.0
+                for i in range(n):
+                    av = flat[oa + i]
+                    bv = flat[ob + i]
+                    for j in range(m):
+                        alpha[j] += Q[i, j] * av
+                        beta[j] += Q[i, j] * bv
+                        za[j] += Z[i, j] * av
+                        zb[j] += Z[i, j] * bv
+                for i in range(n):
+                    av = flat[oa + i]
+                    bv = flat[ob + i]
+                    for j in range(m):
+                        Z[i, j] += av * alpha[j] - bv * beta[j]
+                for i in range(m):
+                    for j in range(m):
+                        A[i, j] += alpha[i] * alpha[j] - beta[i] * beta[j]
+                        S[i, j] += (
+                            za[i] * alpha[j] + alpha[i] * za[j] - zb[i] * beta[j] - beta[i] * zb[j]
+                            + aa * alpha[i] * alpha[j] + bb * beta[i] * beta[j]
+                            - ab * (alpha[i] * beta[j] + beta[i] * alpha[j])
+                        )
+                fst[F_MASS_Z] += aa + bb
+        if not is_end:
+            continue
+        # ---- a window ends here: certified Ritz values, improved or replaced when the bound fails ----
+        tr_g, fro2 = _gram_stats(hist, nrm, s, p, L)
+        done = False
+        if ist[I_HAVE_Q] == 1:
+            for it in range(max_iter + 1):
+                _ritz(A, theta, V)
+                err, err_round = _certify(theta, V, S, r, tr_g, fro2, fst[F_MASS_G], fst[F_MASS_Z], n, tol)
+                if err <= tol:
+                    done = True
+                    break
+                if it == max_iter:
+                    break
+                _assemble_gram(hist, s, p, L, G)
+                if err_round > 0.25 * tol:  # round-off of the sliding sums dominates: rebuild them
+                    _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm)
+                    ist[I_REBUILDS] += 1
+                    ist[I_SINCE] = 0
+                    fst[F_MASS_G] = 0.0
+                    tr_g, fro2 = _gram_stats(hist, nrm, s, p, L)
+                    _assemble_gram(hist, s, p, L, G)
+                else:  # orthogonal iteration on the Ritz basis: Q ← orth(Z V)
+                    q, _r = np.linalg.qr(np.dot(Z, V))
+                    Q[:, :] = q
+                    ist[I_ITERS] += 1
+                _refresh_products(G, Q, Z, A, S)
+                fst[F_MASS_Z] = 0.0
+        if done:
+            for i in range(r):
+                sig[i] = np.sqrt(max(theta[i], 0.0))
+        else:
+            _exact_window(ring, Nr, t, p, L, K, m, Q, sig)
+            ist[I_FALLBACKS] += 1
+            ist[I_HAVE_Q] = 1
+            _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm)
+            ist[I_REBUILDS] += 1
+            ist[I_SINCE] = 0
+            fst[F_MASS_G] = 0.0
+            _assemble_gram(hist, s, p, L, G)
+            _refresh_products(G, Q, Z, A, S)
+            fst[F_MASS_Z] = 0.0
+            _ritz(A, theta, V)
+        out[n_out, :] = sig
+        n_out += 1
+        ist[I_WINDOWS] += 1
+        ist[I_VALID] = 1
+    return n_out

@@ -1,0 +1,321 @@
+"""Streaming singular values of sliding block-Hankel windows: ``WindowSVD``.
+
+Symbols: p channels, L block rows, K columns, r tracked singular values, h the hop. A *window* is the
+pL × K block Hankel H of the last N = L + K - 1 samples (``H[i*p:(i+1)*p, j] = y[s + i + j]``, see
+:func:`svfdi_stream.hankel.block_hankel`), and σ_1 >= ... >= σ_r are its r largest singular values.
+
+Window timing. Counting samples from 0 since construction or :meth:`WindowSVD.reset`, the first window
+ends at sample N - 1 (the N-th sample) and then one ends at every h-th sample: at samples N - 1 + k h,
+k = 0, 1, ... The hop phase is thus relative to the first complete window, and restarts with it after a
+reset. Because windows are defined by sample numbers only, any split of the stream into blocks gives the
+same windows and (to round-off) the same values.
+
+Methods. ``method="exact"`` rebuilds H and calls LAPACK (``numpy.linalg.svd``) per window: the oracle.
+``method="fast"`` (default) runs one numba kernel per ``update`` call (see
+:mod:`svfdi_stream._engine_kernels`): sliding lag products of the Gram G = H Hᵀ, a warm-started subspace
+of r + g directions kept consistent with G at O(pL (r + g)) per sample, Ritz values per window with a
+residual certificate of their error, orthogonal iteration when the certificate is too loose, an exact
+rebuild of the lag products every ``refresh`` samples, and the exact SVD of the window as a per-window
+fallback. Every emitted value is certified to |σ̂_i - σ_i| <= ``tol`` · σ_1 (default 1e-7) or computed
+exactly.
+
+Non-finite input: every window containing a NaN or inf sample is a row of NaN; the engine rebuilds its
+state from the data once the bad samples have left the window, so later windows are exact again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from svfdi_stream import config
+from svfdi_stream.errors import ConfigError, DataError
+
+__all__ = ["EngineState", "WindowSVD"]
+
+
+@dataclass(frozen=True)
+class EngineState:
+    """Read-only counters of a :class:`WindowSVD` (cumulative over resets).
+
+    Attributes
+    ----------
+    samples : samples consumed
+    windows : windows emitted (NaN windows included)
+    refreshes : exact rebuilds of the sliding Gram (periodic, at start and after gaps or bad samples)
+    iterations : subspace iterations (each one O((pL)² (r + g)) product with G)
+    fallbacks : windows computed by the exact SVD because the certificate did not pass
+    resets : calls of :meth:`WindowSVD.reset`
+    """
+
+    samples: int
+    windows: int
+    refreshes: int
+    iterations: int
+    fallbacks: int
+    resets: int
+
+
+def _int_arg(value: object, name: str, lo: int, hi: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ConfigError(f"{name} must be an integer, got {value!r}", field=name)
+    v = int(value)
+    if v < lo or (hi is not None and v > hi):
+        rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+        raise ConfigError(f"{name} must be {rng}, got {v}", field=name)
+    return v
+
+
+class WindowSVD:
+    """The r largest singular values of every sliding block-Hankel window of a p-channel stream.
+
+    Parameters
+    ----------
+    channels : int
+        p, number of output channels.
+    rows : int
+        L, block rows of the Hankel matrix.
+    cols : int
+        K, columns of the Hankel matrix.
+    rank : int
+        r, how many singular values to return (1 <= r <= min(pL, K)).
+    hop : int
+        A window ends at every ``hop``-th sample (after the first one); default 1.
+    method : {"fast", "exact"}
+        Tracked numba engine with certified error, or rebuild + LAPACK per window.
+    vectors : bool
+        Also keep the top-r left singular vectors of the last window (``last_left_vectors``).
+    guard : int, optional
+        Guard directions g tracked beyond r (default min(4, max(2, r // 2)), limited by min(pL, K) - r).
+    tol : float, optional
+        Certified error bound of the fast path, relative to σ_1 (default ``config.ENGINE_TOL``).
+    refresh : int, optional
+        Samples between exact rebuilds of the sliding Gram (default max(4 K, 4096)).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> y = np.random.default_rng(0).standard_normal((40, 2))
+    >>> eng = WindowSVD(channels=2, rows=3, cols=10, rank=2, hop=5)
+    >>> eng.update(y).shape    # windows end at samples 11, 16, ..., 36
+    (6, 2)
+    """
+
+    def __init__(
+        self,
+        *,
+        channels: int,
+        rows: int,
+        cols: int,
+        rank: int,
+        hop: int = 1,
+        method: str = "fast",
+        vectors: bool = False,
+        guard: int | None = None,
+        tol: float | None = None,
+        refresh: int | None = None,
+    ) -> None:
+        p = _int_arg(channels, "channels", 1)
+        L = _int_arg(rows, "rows", 1)
+        K = _int_arg(cols, "cols", 1)
+        n_max = min(p * L, K)
+        r = _int_arg(rank, "rank", 1, n_max)
+        h = _int_arg(hop, "hop", 1)
+        if method not in ("fast", "exact"):
+            raise ConfigError(f"method must be 'fast' or 'exact', got {method!r}", field="method")
+        if not isinstance(vectors, bool | np.bool_):
+            raise ConfigError(f"vectors must be a bool, got {vectors!r}", field="vectors")
+        g = min(4, max(2, r // 2)) if guard is None else _int_arg(guard, "guard", 0)
+        g = min(g, n_max - r)
+        tol = config.ENGINE_TOL if tol is None else tol
+        if isinstance(tol, bool) or not isinstance(tol, float | int) or not 0.0 < float(tol) < 1.0:
+            raise ConfigError(f"tol must be a number in (0, 1), got {tol!r}", field="tol")
+        if refresh is None:
+            refresh = config.ENGINE_REFRESH or max(4 * K, 4096)
+        refresh = _int_arg(refresh, "refresh", 1)
+
+        self.channels, self.rows, self.cols, self.rank, self.hop = p, L, K, r, h
+        self.method, self.vectors, self.guard = method, bool(vectors), g
+        self.tol, self.refresh = float(tol), refresh
+        self._n = p * L
+        self._N = L + K - 1
+        self._samples = 0
+        self._resets = 0
+        self._last_u: np.ndarray | None = None
+        if method == "fast":
+            from svfdi_stream import _engine_kernels as kern
+
+            self._kern = kern
+            m = r + g
+            n = self._n
+            self._Nr = self._N + 1  # one sample more than a window: the column that just left
+            self._ring = np.zeros((2 * self._Nr, p))
+            self._ist = np.zeros(kern.N_ISTATE, dtype=np.int64)
+            self._fst = np.zeros(kern.N_FSTATE)
+            self._hist = np.zeros((L, L, p, p))
+            self._nrm = np.zeros((L, L))
+            self._G = np.zeros((n, n))
+            self._Q = np.zeros((n, m))
+            self._Z = np.zeros((n, m))
+            self._A = np.zeros((m, m))
+            self._S = np.zeros((m, m))
+            self._theta = np.zeros(m)
+            self._V = np.zeros((m, m))
+        else:
+            self._tail = np.zeros((0, p))
+            self._counters = {"windows": 0}
+        self._clear()
+
+    # ------------------------------------------------------------------------------------------------------
+    def _clear(self) -> None:
+        if self.method == "fast":
+            k = self._kern
+            self._ist[k.I_T] = 0
+            self._ist[k.I_LAST_BAD] = -1
+            self._ist[k.I_DIRTY] = 1
+            self._ist[k.I_SINCE] = 0
+            self._ist[k.I_VALID] = 0
+        else:
+            self._tail = np.zeros((0, self.channels))
+            self._last_u = None
+        self._seen = 0  # samples since reset
+
+    def reset(self) -> None:
+        """Start over after a gap in the data: the next window needs L + K - 1 new samples."""
+        self._clear()
+        self._resets += 1
+
+    def _count_windows(self, n: int) -> int:
+        first_end = self._N - 1
+        lo, hi = self._seen, self._seen + n - 1
+        if n == 0 or hi < first_end:
+            return 0
+        start = max(lo, first_end)
+        k0 = -(-(start - first_end) // self.hop)
+        e0 = first_end + k0 * self.hop
+        return 0 if e0 > hi else (hi - e0) // self.hop + 1
+
+    def update(self, block: np.ndarray) -> np.ndarray:
+        """Consume samples; return σ_1..σ_r of every window completed inside the block.
+
+        Parameters
+        ----------
+        block : array_like, shape (n, p) (or (n,) when p == 1)
+            New samples, oldest first.
+
+        Returns
+        -------
+        sigma : ndarray, shape (n_windows, r)
+            Largest first; a row of NaN for a window that contains a non-finite sample.
+        """
+        y = np.asarray(block, dtype=np.float64)
+        if y.ndim == 1 and self.channels == 1:
+            y = y[:, None]
+        if y.ndim != 2 or y.shape[1] != self.channels:
+            raise DataError(f"block must have shape (n, {self.channels}), got {np.shape(block)}", field="block")
+        y = np.ascontiguousarray(y)
+        n = y.shape[0]
+        out = np.empty((self._count_windows(n), self.rank))
+        if n:
+            if self.method == "fast":
+                written = self._update_fast(y, out)
+            else:
+                written = self._update_exact(y, out)
+            if written != out.shape[0]:  # pragma: no cover - internal consistency
+                raise RuntimeError("window count mismatch")
+        self._seen += n
+        self._samples += n
+        return out
+
+    def _update_fast(self, y: np.ndarray, out: np.ndarray) -> int:
+        return self._kern.update_kernel(
+            y, self._ring, self._Nr, self.channels, self.rows, self.cols, self.rank, self.hop,
+            self.refresh, self.tol, config.ENGINE_MAX_ITER,
+            self._ist, self._fst, self._hist, self._nrm, self._G, self._Q, self._Z, self._A, self._S,
+            self._theta, self._V, out,
+        )  # fmt: skip
+
+    def _update_exact(self, y: np.ndarray, out: np.ndarray) -> int:
+        N, L, K, p, r = self._N, self.rows, self.cols, self.channels, self.rank
+        ext = np.concatenate([self._tail, y])
+        base = self._seen - self._tail.shape[0]  # sample number of ext[0]
+        ends = self._seen + np.arange(y.shape[0])
+        ends = ends[(ends >= N - 1) & ((ends - (N - 1)) % self.hop == 0)]
+        finite = np.isfinite(ext).all(axis=1)
+        for w, e in enumerate(ends):
+            lo = e - N + 1 - base
+            win = ext[lo : lo + N]
+            last = w == ends.size - 1
+            if not finite[lo : lo + N].all():
+                out[w] = np.nan
+                if last:
+                    self._last_u = np.full((p * L, r), np.nan)
+                continue
+            H = np.empty((p * L, K))
+            for i in range(L):
+                H[i * p : (i + 1) * p, :] = win[i : i + K].T
+            if last and self.vectors:
+                u, s, _ = np.linalg.svd(H, full_matrices=False)
+                self._last_u = _fix_signs(u[:, :r].copy())
+            else:
+                s = np.linalg.svd(H, compute_uv=False)
+            out[w] = s[:r]
+        self._tail = ext[-(N - 1) :].copy() if N > 1 else ext[:0].copy()
+        self._counters["windows"] += ends.size
+        return int(ends.size)
+
+    # ------------------------------------------------------------------------------------------------------
+    @property
+    def last_left_vectors(self) -> np.ndarray | None:
+        """Top-r left singular vectors (pL × r, columns largest first) of the last window, or None.
+
+        Only with ``vectors=True``; NaN when that window held non-finite samples. Each column's sign is
+        fixed so that its entry of largest magnitude is positive.
+        """
+        if not self.vectors:
+            return None
+        if self.method == "exact":
+            return self._last_u
+        k = self._kern
+        if self._ist[k.I_WINDOWS] == 0:
+            return None
+        if self._ist[k.I_VALID] == 0:
+            return np.full((self._n, self.rank), np.nan)
+        return _fix_signs(self._Q @ self._V[:, : self.rank])
+
+    @property
+    def state(self) -> EngineState:
+        """Counters (read-only snapshot)."""
+        if self.method == "fast":
+            k = self._kern
+            ist = self._ist
+            return EngineState(
+                samples=self._samples,
+                windows=int(ist[k.I_WINDOWS]),
+                refreshes=int(ist[k.I_REBUILDS]),
+                iterations=int(ist[k.I_ITERS]),
+                fallbacks=int(ist[k.I_FALLBACKS]),
+                resets=self._resets,
+            )
+        return EngineState(
+            samples=self._samples,
+            windows=self._counters["windows"],
+            refreshes=0,
+            iterations=0,
+            fallbacks=0,
+            resets=self._resets,
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"WindowSVD(channels={self.channels}, rows={self.rows}, cols={self.cols}, rank={self.rank}, "
+            f"hop={self.hop}, method={self.method!r})"
+        )
+
+
+def _fix_signs(U: np.ndarray) -> np.ndarray:
+    idx = np.argmax(np.abs(U), axis=0)
+    sgn = np.sign(U[idx, np.arange(U.shape[1])])
+    sgn[sgn == 0] = 1.0
+    return U * sgn
