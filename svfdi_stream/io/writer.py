@@ -11,7 +11,8 @@
 - ``json``: batches ``{"t0_ns", "period_ns", "channels", "values"}`` with a jsonschema.
 
 Chunks are zstd-compressed with CRCs (chunk and data section); ``publish_time`` equals ``log_time``.
-:func:`mcap_writer` is the writer wrapper that finishes the file on every exit path.
+:func:`mcap_writer` is the writer wrapper that finishes the file on every exit path. The monitor's output
+recording (:class:`~.output.OutputRecording`, :func:`~.output.read_output`) is re-exported here.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ from svfdi_stream import __version__
 from svfdi_stream.errors import ConfigError
 from svfdi_stream.io import cdr
 from svfdi_stream.io.decode import ENCODINGS, FLOAT64_MULTI_ARRAY, JOINT_STATE, JSON_SCHEMA
+
+# The monitor's output sink lives in .output; re-exported so every writer is importable from here.
+from svfdi_stream.io.output import OutputRecording, read_output, signals_to_interrupt  # noqa: E402, F401
 from svfdi_stream.io.schema import SAMPLE_BATCH, encode_sample_batch, schema_data
 
 LIBRARY = f"svfdi-stream/{__version__}"
