@@ -1,15 +1,81 @@
-"""`svfdi replay-many` (not built yet)."""
+"""``svfdi replay-many``: many recordings through the monitor on a Dask cluster; a table or ``--json``."""
 
 from __future__ import annotations
 
 import argparse
-
-from svfdi_stream.errors import ConfigError
+import json
+import sys
+from typing import Any
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument("recordings", nargs="+", metavar="REC.mcap")
+    parser.add_argument("--signature", required=True, metavar="SIG.json", help="the nominal signature")
+    parser.add_argument("--scheduler", metavar="ADDR",
+                        help="address of an existing Dask scheduler (tcp://host:8786); default a local cluster")
+    parser.add_argument("--workers", type=int, metavar="N", help="worker processes of the local cluster (default 2)")
+    parser.add_argument("-o", "--outdir", metavar="OUTDIR",
+                        help="write each recording's output MCAP here (REC.replay.mcap)")
+    parser.add_argument("--topic", metavar="T", help="input topic (found automatically when only one fits)")
+    parser.add_argument("--json", action="store_true",
+                        help='print one JSON object {"recordings": [...]} in input order')
+
+
+def _first_alarm(entry: dict[str, Any]) -> str:
+    first = entry.get("first_alarm_s")
+    return "-" if first is None else f"{first:.1f} s"
+
+
+def _top_isolation(entry: dict[str, Any]) -> str:
+    for alarm in entry.get("alarms") or ():
+        ranking = alarm.get("isolation") or alarm.get("isolation_at_raise") or []
+        if ranking:
+            return f"{ranking[0]['parameter']} {ranking[0]['drift']:+.1%}"
+    return "-"
+
+
+def format_table(report: dict[str, Any]) -> str:
+    """One line per recording: samples, windows, alarms, first alarm, top isolation, or the error."""
+    entries = report["recordings"]
+    width = max([len("recording")] + [len(e["recording"]) for e in entries])
+    lines = [f"{'recording':<{width}}  {'samples':>9}  {'windows':>7}  {'alarms':>6}  {'first alarm':>11}  "
+             "top isolation"]
+    for e in entries:
+        if "samples" not in e:
+            lines.append(f"{e['recording']:<{width}}  error: {e['error']}")
+            continue
+        line = (f"{e['recording']:<{width}}  {e['samples']:>9}  {e['windows']:>7}  {len(e['alarms']):>6}  "
+                f"{_first_alarm(e):>11}  {_top_isolation(e)}")
+        if "error" in e:
+            line += f"  (stopped early: {e['error']})"
+        lines.append(line)
+    n_failed = sum("error" in e for e in entries)
+    tail = f"{len(entries)} recording(s) replayed, {n_failed} with errors"
+    if report.get("interrupted"):
+        tail += f"; interrupted, {len(report['unfinished'])} not finished"
+    lines.append(tail)
+    return "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise ConfigError("svfdi replay-many is not available yet")
+    from svfdi_stream.errors import ConfigError
+
+    try:
+        from svfdi_stream import fleet
+    except ImportError as err:
+        raise ConfigError(f"replay-many needs Dask: pip install 'svfdi-stream[fleet]' ({err})") from None
+    from svfdi_stream.replay import sigterm_as_interrupt
+
+    with sigterm_as_interrupt():
+        report = fleet.replay_many(args.recordings, args.signature, scheduler=args.scheduler, workers=args.workers,
+                                   outdir=args.outdir, topic=args.topic)
+    if args.json:
+        print(json.dumps(report))
+        for entry in fleet.failed(report):
+            print(f"svfdi replay-many: error: {entry['error']}", file=sys.stderr)
+    else:
+        print(format_table(report))
+    if report.get("interrupted"):
+        print("svfdi replay-many: interrupted; finished outputs kept", file=sys.stderr)
+        return 130
+    return 2 if fleet.failed(report) else 0

@@ -1,0 +1,289 @@
+"""Fleet replay: many recordings replayed on a Dask cluster, each with the same code as ``svfdi replay``.
+
+The work is divided one task per recording: a task runs :func:`svfdi_stream.replay.replay_file` on one
+file in one worker thread (workers have one thread each, so a worker replays one recording at a time and
+its memory is that of one streaming replay). The report lists the recordings in input order whatever the
+order they finished in, and each entry is exactly the ``replay --json`` object of that file (plus
+``output`` when outputs are written), so a fleet run and a loop of ``svfdi replay`` give the same dicts.
+
+Faults, one file at a time:
+
+- bad input (a file that is not a recording, no such topic, channels that do not fit the signature) gives
+  ``{"recording", "error"}`` with the one-line error and is not retried: it would fail the same way again;
+- damage after readable data gives the replayed fields and ``error``, as ``replay`` does;
+- a worker that dies mid-file (killed, out of memory) makes the scheduler run the file again on another
+  worker, up to its ``allowed-failures``; a file that kills that many workers is reported as an error;
+- any other exception in a task is retried ``retries`` times (a flaky shared filesystem), then reported;
+- Ctrl-C cancels what is still running, shuts a local cluster down and returns what had finished.
+
+Output MCAPs are written under a temporary name and renamed into place when finished, so ``outdir`` holds
+only complete files, also after a killed worker or Ctrl-C.
+
+The signature is loaded once, here in the client, and shipped with each task: it is read and validated
+once (a bad signature is one error before any cluster starts, not one per file), every worker uses the
+same version of it even if the file changes during the run, workers need no access to the signature file,
+and a task carries its own copy, so no worker's death can lose it (data scattered to workers dies with
+them). It is a few kB of arrays, nothing beside seconds of replay per file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import glob
+import logging
+import os
+import uuid
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from distributed import Client, LocalCluster, as_completed
+from distributed.diagnostics.plugin import WorkerPlugin
+
+from svfdi_stream.errors import ConfigError, SvfdiError
+
+#: Times a task that raised an unexpected exception is run again (``retries=`` of ``Client.submit``).
+DEFAULT_RETRIES = 1
+
+#: Worker deaths a task may cause before the scheduler gives up on it (``distributed.scheduler.allowed-failures``
+#: of a local cluster; an existing cluster uses its scheduler's own setting).
+ALLOWED_FAILURES = 3
+
+#: Suffix of output MCAPs in ``outdir``: ``rec.mcap`` gives ``rec.replay.mcap``, never the input's own name.
+OUTPUT_SUFFIX = ".replay.mcap"
+
+_BLAS_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+class SingleThreadedBlas(WorkerPlugin):
+    """Keeps BLAS single-threaded in every worker (one replay per core; multithreaded OpenBLAS spins).
+
+    A local cluster sets the variables before a worker process starts; on an existing cluster this plugin
+    sets them in each worker (present and future) for anything that loads BLAS later.
+    """
+
+    name = "svfdi-single-threaded-blas"
+
+    def setup(self, worker: Any) -> None:
+        os.environ.update(_BLAS_ENV)
+
+
+def output_names(paths: Sequence[str | os.PathLike], outdir: str | os.PathLike) -> list[str]:
+    """Output MCAP paths in ``outdir`` for ``paths``, unique even for equal basenames in different folders.
+
+    A recording keeps its basename (``rec.mcap`` → ``rec.replay.mcap``) unless another one has the same;
+    then enough of the parent folders are prefixed to tell them apart (``a/rec.mcap`` → ``a__rec.replay.mcap``),
+    and a recording given twice gets ``-2``, ``-3`` ...
+
+    >>> output_names(["x/a/rec.mcap", "x/b/rec.mcap", "y/other.mcap"], "out")
+    ['out/a__rec.replay.mcap', 'out/b__rec.replay.mcap', 'out/other.replay.mcap']
+    """
+    parts = [Path(os.path.abspath(p)).parts[1:] for p in paths]
+    stems = [ps[:-1] + (ps[-1][:-5] if ps[-1].endswith(".mcap") else ps[-1],) for ps in parts]
+    depth = [1] * len(stems)
+
+    def name(i: int) -> str:
+        return "__".join(stems[i][-depth[i]:])
+
+    while True:
+        names = [name(i) for i in range(len(stems))]
+        counts: dict[str, int] = {}
+        for n in names:
+            counts[n] = counts.get(n, 0) + 1
+        grow = [i for i, n in enumerate(names) if counts[n] > 1 and depth[i] < len(stems[i])]
+        if not grow:
+            break
+        for i in grow:
+            depth[i] += 1
+    taken: set[str] = set()
+    out = []
+    for n in names:
+        unique, k = n, 1
+        while unique in taken:
+            k += 1
+            unique = f"{n}-{k}"
+        taken.add(unique)
+        out.append(os.path.join(os.fspath(outdir), unique + OUTPUT_SUFFIX))
+    return out
+
+
+def _replay_task(path: str, signature: Any, output: str | None, topic: str | None,
+                 replay: Callable[..., Any] | None) -> dict[str, Any]:
+    """Run in a worker: replay one recording; bad input becomes ``{"recording", "error"}``."""
+    if replay is None:
+        from svfdi_stream.replay import replay_file as replay
+    partial = None
+    if output is not None:
+        os.makedirs(os.path.dirname(output) or ".", exist_ok=True)
+        partial = f"{output}.{uuid.uuid4().hex[:8]}.partial"
+    try:
+        try:
+            result = replay(path, signature, topic=topic, output=partial)
+        except SvfdiError as err:
+            return {"recording": path, "error": str(err)}
+        except (FileNotFoundError, IsADirectoryError, PermissionError) as err:  # as `svfdi replay` prints them
+            return {"recording": path, "error": f"{err.filename}: {err.strerror}"}
+        entry = dict(result.summary)
+        if partial is not None and os.path.exists(partial):
+            os.replace(partial, output)
+            entry["output"] = output
+        return entry
+    finally:
+        if partial is not None and os.path.exists(partial):
+            os.remove(partial)
+
+
+def _load_signature(signature: Any) -> Any:
+    if isinstance(signature, str | os.PathLike):
+        from svfdi_stream.signature import Signature
+
+        return Signature.load(signature)
+    return signature
+
+
+@contextlib.contextmanager
+def connect(scheduler: str | None = None, workers: int | None = None) -> Iterator[Client]:
+    """A client of the cluster at ``scheduler``, or of a new local one that is shut down on exit.
+
+    The local cluster has ``workers`` (default 2) worker processes of one thread each, on 127.0.0.1 only,
+    no dashboard, BLAS single-threaded.
+    """
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers must be at least 1, got {workers}", field="--workers")
+    if scheduler is not None:
+        if workers is not None:
+            raise ConfigError("--workers sizes a local cluster; an existing cluster has its own workers",
+                              field="--workers")
+        try:
+            client = Client(scheduler, timeout="10s", set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as err:
+            raise ConfigError(f"cannot reach the Dask scheduler at {scheduler}: {err}".splitlines()[0],
+                              field="--scheduler") from None
+        with client:
+            client.register_plugin(SingleThreadedBlas())
+            yield client
+        return
+    import dask
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
+        cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, env=dict(_BLAS_ENV), silence_logs=logging.ERROR)
+    try:
+        with Client(cluster, set_as_default=False) as client:
+            client.register_plugin(SingleThreadedBlas())
+            yield client
+    finally:
+        cluster.close()
+
+
+def _failure(path: str, exc: BaseException) -> dict[str, Any]:
+    from distributed import KilledWorker
+
+    if isinstance(exc, KilledWorker):
+        return {"recording": path, "error": f"{path}: a worker died each time it replayed this recording"}
+    text = " ".join(str(exc).split()) or "no message"
+    return {"recording": path, "error": f"{path}: {type(exc).__name__}: {text}"}
+
+
+def _priorities(paths: Sequence[str]) -> list[int]:
+    """Larger files first (when their sizes can be seen here): the last task to finish is then a short one."""
+    sizes = []
+    for p in paths:
+        try:
+            sizes.append(os.path.getsize(p))
+        except OSError:
+            sizes.append(0)
+    order = sorted(range(len(paths)), key=lambda i: (sizes[i], -i))
+    priority = [0] * len(paths)
+    for rank, i in enumerate(order):
+        priority[i] = rank
+    return priority
+
+
+def replay_many(
+    paths: Sequence[str | os.PathLike],
+    signature_path: Any,
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    outdir: str | os.PathLike | None = None,
+    topic: str | None = None,
+    retries: int = DEFAULT_RETRIES,
+    replay: Callable[..., Any] | None = None,
+    on_result: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Replay every recording in ``paths`` on a Dask cluster; the report in input order.
+
+    Parameters
+    ----------
+    paths : recordings, as the workers see them (on an existing cluster: on a filesystem they share)
+    signature_path : signature JSON path (or a loaded Signature); loaded once here and shipped to workers
+    scheduler : address of an existing Dask scheduler (``tcp://host:8786``); default a new local cluster
+    workers : worker processes of the local cluster (default 2)
+    outdir : folder for the output MCAPs (see :func:`output_names`); none written when not given
+    topic : input topic, as ``replay --topic``
+    retries : reruns of a task that raised an unexpected exception (worker deaths are the scheduler's
+        ``allowed-failures``)
+    replay : the replay function, ``replay(path, signature, topic=, output=) -> ReplayResult``; default
+        :func:`~svfdi_stream.replay.replay_file` (another one must be importable by the workers)
+    on_result : called in the client with each entry as it finishes (progress)
+
+    Returns
+    -------
+    dict
+        ``{"recordings": [entry, ...]}`` in input order; an entry is the ``replay --json`` object of that
+        recording (with ``output`` when written) or ``{"recording", "error"}``. After Ctrl-C the entries
+        are those that finished, and ``"interrupted": true`` and ``"unfinished": [paths]`` are added.
+    """
+    paths = [os.fspath(p) for p in paths]
+    if not paths:
+        raise ConfigError("no recordings to replay")
+    if retries < 0:
+        raise ConfigError(f"retries must be >= 0, got {retries}", field="retries")
+    signature = _load_signature(signature_path)
+    outputs: list[str | None] = [None] * len(paths)
+    if outdir is not None:
+        outputs = list(output_names(paths, os.path.abspath(outdir)))
+        inputs = {os.path.realpath(p) for p in paths}
+        for out in outputs:
+            if os.path.realpath(out) in inputs:
+                raise ConfigError(f"output {out} would overwrite an input recording", field="-o")
+    entries: list[dict[str, Any] | None] = [None] * len(paths)
+    interrupted = False
+    with connect(scheduler, workers) as client:
+        run_id = uuid.uuid4().hex[:8]
+        priority = _priorities(paths)
+        futures = [
+            client.submit(_replay_task, p, signature, out, topic, replay, key=f"svfdi-replay-{run_id}-{i}",
+                          retries=retries, priority=priority[i], pure=False)
+            for i, (p, out) in enumerate(zip(paths, outputs, strict=True))
+        ]
+        index = {f.key: i for i, f in enumerate(futures)}
+        try:
+            for future in as_completed(futures, loop=client.loop):
+                i = index[future.key]
+                if future.status == "finished":
+                    entries[i] = future.result()
+                else:
+                    entries[i] = _failure(paths[i], future.exception())
+                if on_result is not None:
+                    on_result(entries[i])
+        except KeyboardInterrupt:
+            interrupted = True
+            with contextlib.suppress(Exception):
+                client.cancel([f for i, f in enumerate(futures) if entries[i] is None], force=True)
+    for out in outputs:  # a task stopped mid-file (Ctrl-C, killed worker) leaves only a temporary file
+        if out is not None:
+            for partial in glob.glob(glob.escape(out) + ".*.partial"):
+                with contextlib.suppress(OSError):
+                    os.remove(partial)
+    report: dict[str, Any] = {"recordings": [e for e in entries if e is not None]}
+    if interrupted:
+        report["interrupted"] = True
+        report["unfinished"] = [p for i, p in enumerate(paths) if entries[i] is None]
+    return report
+
+
+def failed(report: dict[str, Any]) -> list[dict[str, Any]]:
+    """The entries of ``report`` that hold an error."""
+    return [e for e in report["recordings"] if "error" in e]
