@@ -1,0 +1,601 @@
+"""The Rerun sink: singular-value trends, detection statistic, alarms and isolation, live or saved.
+
+What goes where (entity paths are part of what users and tests rely on):
+
+========================  =================================================================
+``sigma``                 σ_1..σ_r per window, one entity, series named by static SeriesLines
+``detection/statistic``   the detection statistic per window
+``detection/threshold``   the alarm threshold in force per window
+``detection/alarm``       alarm state per window (1 raised, 0 not)
+``isolation/scores``      isolation score per parameter (BarChart, one bar per parameter)
+``events/alarms``         alarm raised (WARN) / cleared (INFO), with the isolation ranking
+``events/stream``         stream events (gaps, warnings), WARN
+``raw``                   the p raw channels, decimated for display (bucket means)
+========================  =================================================================
+
+Timelines: ``time`` (recording time, a timestamp from the integer-ns log times) and ``window`` (the
+running window index, a sequence); the raw channels have only ``time``. During a replay (``live=False``)
+windows are buffered and sent as columns; live (``live=True``) every window is logged as it comes.
+A default blueprint lays out the views; it is sent with the recording so a viewer opens on it.
+
+Modes: ``save`` writes an .rrd file; ``spawn`` starts the native viewer (needs a display); ``serve``
+hosts a gRPC server and a web viewer on 127.0.0.1 only and prints the URL to open; ``connect`` streams
+to a running viewer or server at a ``rerun+http://…/proxy`` URL.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.parse
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from svfdi_stream.errors import ConfigError, DataError, SvfdiError
+from svfdi_stream.results import AlarmEvent, StreamEvent, WindowBatch
+
+Mode = Literal["save", "spawn", "serve", "connect"]
+MODES: tuple[str, ...] = ("save", "spawn", "serve", "connect")
+DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
+
+ENTITY_SIGMA = "sigma"
+ENTITY_STATISTIC = "detection/statistic"
+ENTITY_THRESHOLD = "detection/threshold"
+ENTITY_ALARM = "detection/alarm"
+ENTITY_ISOLATION = "isolation/scores"
+ENTITY_ALARM_LOG = "events/alarms"
+ENTITY_STREAM_LOG = "events/stream"
+ENTITY_RAW = "raw"
+TIMELINE_TIME = "time"
+TIMELINE_WINDOW = "window"
+
+
+class ViewerError(SvfdiError, RuntimeError):
+    """A Rerun viewer or server that cannot be started or reached (no display, port in use, no binary)."""
+
+
+def rerun_executable() -> str | None:
+    """Path of the real ``rerun`` binary shipped with rerun-sdk (not the venv's Python shim), or None."""
+    try:
+        import rerun_cli
+    except ImportError:  # pragma: no cover - rerun-sdk always ships it
+        return shutil.which("rerun")
+    exe = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
+    return str(exe) if exe.is_file() else shutil.which("rerun")
+
+
+def web_viewer_url(web_port: int, grpc_url: str) -> str:
+    """The address that opens the web viewer on ``grpc_url``."""
+    return f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(grpc_url, safe='')}"
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _port_in_use(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def _wait_for_port(port: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if _port_in_use(port):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _has_display() -> bool:
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
+def _timestamps(t_ns: np.ndarray) -> np.ndarray:
+    """Integer-ns log times as ``datetime64[ns]`` (Rerun reads plain numbers as seconds)."""
+    return np.asarray(t_ns, dtype=np.int64).astype("datetime64[ns]")
+
+
+def _format_isolation(isolation: Sequence) -> str:
+    if not isolation:
+        return "no hypothesis"
+    return ", ".join(f"{h.parameter} {h.drift:+.1%} (score {h.score:.2f})" for h in isolation)
+
+
+class RerunSink:
+    """Send monitor outputs to Rerun; implements the :class:`~svfdi_stream.results.Sink` protocol.
+
+    Parameters
+    ----------
+    mode : "save", "spawn", "serve" or "connect"
+    target : str or None
+        save: the .rrd path (required); connect: a ``rerun+http://HOST:PORT/proxy`` URL (default
+        ``rerun+http://127.0.0.1:9876/proxy``); spawn, serve: unused.
+    channels : sequence of str
+        Names of the p raw channels, in column order of ``on_samples``' ``y``.
+    rank : int
+        r, the number of tracked features per window (columns of ``WindowBatch.sigma``).
+    parameters : sequence of str
+        Names of the q isolation hypotheses (columns of ``WindowBatch.scores``).
+    feature_label : str
+        Label of the tracked feature in series names: "σ" for singular values, e.g. "tan θ" for the
+        principal-angle tangents of the subspace feature.
+    live : bool
+        Log every window as it comes (a live loop, ``--realtime``); otherwise buffer windows and send
+        them as columns (a replay).
+    application_id, recording_name : str
+        How the recording is named in the viewer (default name: the .rrd's stem, else the application).
+    raw_rate_hz : float
+        Display rate of the raw channels: the mean over each 1/raw_rate_hz bucket of the absolute time grid
+        is logged (a boxcar low-pass, so faster content is attenuated, not aliased). 0 logs no raw data.
+    grpc_port, web_port : int
+        serve: ports on 127.0.0.1 for the gRPC server and the web viewer (0 picks free ones);
+        spawn: ``grpc_port`` is the native viewer's port.
+    keep_serving : bool
+        serve: ``close()`` (after a clean end of the stream) keeps the process serving until Ctrl-C, so the
+        viewer can still be opened; False (tests, embedding) stops serving at ``close()``.
+    flush_windows, flush_interval_s : int, float
+        Replay mode: send the buffered windows once this many are waiting or this long has passed.
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> from svfdi_stream.results import WindowBatch
+    >>> path = os.path.join(tempfile.mkdtemp(), "run.rrd")
+    >>> with RerunSink(mode="save", target=path, channels=["y1"], rank=2) as sink:
+    ...     sink.on_windows(WindowBatch(t_ns=np.array([10**9]), index=np.array([0]), sigma=np.ones((1, 2)),
+    ...         statistic=np.array([0.5]), threshold=np.array([3.0]), alarm=np.array([False])))
+    >>> os.path.getsize(path) > 0
+    True
+    """
+
+    def __init__(
+        self,
+        *,
+        mode: Mode,
+        target: str | os.PathLike | None = None,
+        channels: Sequence[str],
+        rank: int,
+        parameters: Sequence[str] = (),
+        feature_label: str = "σ",
+        live: bool = False,
+        application_id: str = "svfdi-stream",
+        recording_name: str | None = None,
+        raw_rate_hz: float = 20.0,
+        grpc_port: int = 9876,
+        web_port: int = 9090,
+        keep_serving: bool = False,
+        flush_windows: int = 512,
+        flush_interval_s: float = 1.0,
+    ) -> None:
+        if mode not in MODES:
+            raise ConfigError(f"unknown Rerun mode {mode!r}; expected one of {', '.join(MODES)}", field="mode")
+        if int(rank) < 1:
+            raise ConfigError(f"rank must be >= 1, got {rank}", field="rank")
+        if not np.isfinite(raw_rate_hz) or raw_rate_hz < 0:
+            raise ConfigError(f"raw_rate_hz must be >= 0, got {raw_rate_hz}", field="raw_rate_hz")
+        if flush_windows < 1:
+            raise ConfigError(f"flush_windows must be >= 1, got {flush_windows}", field="flush_windows")
+        self.mode: Mode = mode
+        self.channels = tuple(str(c) for c in channels)
+        self.rank = int(rank)
+        self.parameters = tuple(str(p) for p in parameters)
+        self.feature_label = feature_label
+        self.live = bool(live)
+        self.keep_serving = bool(keep_serving)
+        self.flush_windows = int(flush_windows)
+        self.flush_interval_s = float(flush_interval_s)
+        self.url: str | None = None  # serve/connect/spawn: the gRPC URL; serve: also web_url
+        self.web_url: str | None = None
+        self.path: Path | None = None
+        self._closed = False
+        self._web_process: subprocess.Popen | None = None
+        self._bucket_ns = int(round(1e9 / raw_rate_hz)) if raw_rate_hz > 0 else 0
+        self._raw_carry: tuple[int, np.ndarray, int, int] | None = None  # bucket, sum, count, last t_ns
+        self._raw_t: list[np.ndarray] = []
+        self._raw_y: list[np.ndarray] = []
+        self._pending: list[WindowBatch] = []
+        self._pending_n = 0
+        self._last_flush = time.monotonic()
+        self._t0_ns: int | None = None
+        self._recording_started = False
+
+        import rerun as rr
+
+        self._rr = rr
+        if recording_name is None:
+            recording_name = Path(target).stem if mode == "save" and target else application_id
+        self.recording_name = recording_name
+        self.blueprint = self.default_blueprint()
+        self.rec = rr.RecordingStream(application_id, make_default=False, make_thread_default=False)
+        try:
+            self._open(target, grpc_port=grpc_port, web_port=web_port)
+            self.rec.send_recording_name(recording_name)
+            self._log_static()
+        except BaseException:
+            self._shutdown()
+            raise
+
+    # ------------------------------------------------------------------ setup
+
+    def _open(self, target, *, grpc_port: int, web_port: int) -> None:
+        if self.mode == "save":
+            if not target:
+                raise ConfigError("Rerun save mode needs an output .rrd path", field="--rerun-save")
+            path = Path(target)
+            if not path.parent.is_dir():
+                raise ConfigError("the folder of the .rrd output does not exist", file=str(path))
+            if path.is_dir():
+                raise ConfigError("the .rrd output is a folder", file=str(path))
+            self.path = path
+            self.rec.save(path, default_blueprint=self.blueprint)
+        elif self.mode == "connect":
+            url = str(target) if target else DEFAULT_CONNECT_URL
+            parsed = urllib.parse.urlparse(url)
+            if parsed.scheme not in ("rerun", "rerun+http", "rerun+https") or not parsed.netloc:
+                raise ConfigError(
+                    f"cannot connect to {url!r}: expected rerun+http://HOST:PORT/proxy", field="--rerun-connect"
+                )
+            self.url = url
+            self.rec.connect_grpc(url, default_blueprint=self.blueprint)
+        elif self.mode == "spawn":
+            self._spawn(grpc_port)
+        else:
+            self._serve(grpc_port, web_port)
+
+    def _spawn(self, port: int) -> None:
+        if not _has_display():
+            raise ViewerError(
+                "cannot start the native Rerun viewer: no display (DISPLAY and WAYLAND_DISPLAY are unset); "
+                "use --rerun-serve for a browser or --rerun-save OUT.rrd",
+                field="--rerun-spawn",
+            )
+        exe = rerun_executable()
+        if exe is None:
+            raise ViewerError("cannot start the native Rerun viewer: no rerun executable found", field="--rerun-spawn")
+        already_running = _port_in_use(port)
+        self._rr.spawn(port=port, connect=True, executable_path=exe, default_blueprint=self.blueprint,
+                       recording=self.rec)
+        if not already_running and not _wait_for_port(port, 10.0):
+            raise ViewerError(f"the native Rerun viewer did not start (nothing listens on port {port})",
+                              field="--rerun-spawn")
+        self.url = f"rerun+http://127.0.0.1:{port}/proxy"
+
+    def _serve(self, grpc_port: int, web_port: int) -> None:
+        rr = self._rr
+        grpc_port = grpc_port or _free_port()
+        web_port = web_port or _free_port()
+        for port, what in ((grpc_port, "gRPC"), (web_port, "web viewer")):
+            if _port_in_use(port):
+                raise ViewerError(f"cannot serve the Rerun {what} on 127.0.0.1:{port}: the port is in use",
+                                  field="--rerun-serve")
+        # The SDK's own web-viewer server binds every interface; the CLI's binds where it is told. So the
+        # data are served from this process (gRPC, loopback) and the viewer's files by a `rerun` child.
+        self.rec.set_sinks(rr.GrpcServerSink(bind_ip="127.0.0.1", port=grpc_port), default_blueprint=self.blueprint)
+        self.url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+        exe = rerun_executable()
+        if exe is None:
+            raise ViewerError("cannot serve the Rerun web viewer: no rerun executable found", field="--rerun-serve")
+        env = dict(os.environ, RERUN_APP_ONLY="true")
+        self._web_process = subprocess.Popen(
+            [exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web_port), self.url],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            env=env, start_new_session=True,
+        )
+        if not _wait_for_port(web_port, 15.0):
+            raise ViewerError(f"the Rerun web viewer did not start on 127.0.0.1:{web_port}", field="--rerun-serve")
+        self.web_url = web_viewer_url(web_port, self.url)
+        print(f"Rerun web viewer: open {self.web_url}", file=sys.stderr)
+        print(f"  (native viewer: rerun {self.url}; both on 127.0.0.1 only — tunnel the two ports, e.g. "
+              f"ssh -L {web_port}:127.0.0.1:{web_port} -L {grpc_port}:127.0.0.1:{grpc_port}, to watch from "
+              f"another machine)", file=sys.stderr)
+
+    def default_blueprint(self):
+        """The layout a viewer opens on: trends and statistic on the left, alarms and isolation on the right."""
+        import rerun.blueprint as rrb
+
+        legend = " · ".join(f"{i} {p}" for i, p in enumerate(self.parameters))
+        left = [
+            rrb.TimeSeriesView(origin=f"/{ENTITY_SIGMA}", name=f"{self.feature_label} per window"),
+            rrb.TimeSeriesView(origin="/detection", name="Detection statistic, threshold and alarm"),
+        ]
+        shares = [3.0, 2.0]
+        if self._bucket_ns:
+            left.append(rrb.TimeSeriesView(origin=f"/{ENTITY_RAW}", name="Raw channels (display rate)"))
+            shares.append(2.0)
+        right = rrb.Vertical(
+            rrb.TextLogView(origin="/events", name="Alarms and stream events"),
+            rrb.BarChartView(origin=f"/{ENTITY_ISOLATION}",
+                             name=f"Isolation score per parameter ({legend})" if legend else "Isolation scores"),
+            row_shares=[3.0, 2.0],
+        )
+        return rrb.Blueprint(
+            rrb.Horizontal(rrb.Vertical(*left, row_shares=shares), right, column_shares=[3.0, 2.0]),
+            rrb.TimePanel(timeline=TIMELINE_TIME),
+            rrb.BlueprintPanel(state="collapsed"),
+            rrb.SelectionPanel(state="collapsed"),
+        )
+
+    def _log_static(self) -> None:
+        rr = self._rr
+        names = [f"{self.feature_label}_{i + 1}" for i in range(self.rank)]
+        self.rec.log(ENTITY_SIGMA, rr.SeriesLines(names=names, widths=[1.5] * self.rank), static=True)
+        self.rec.log(ENTITY_STATISTIC, rr.SeriesLines(names=["statistic"], colors=[[31, 119, 180]], widths=[1.5]),
+                     static=True)
+        self.rec.log(ENTITY_THRESHOLD, rr.SeriesLines(names=["threshold"], colors=[[214, 39, 40]], widths=[2.0]),
+                     static=True)
+        self.rec.log(ENTITY_ALARM, rr.SeriesLines(names=["alarm (1 = raised)"], colors=[[255, 127, 14]],
+                                                  widths=[1.5]), static=True)
+        if self._bucket_ns and self.channels:
+            self.rec.log(ENTITY_RAW, rr.SeriesLines(names=list(self.channels)), static=True)
+
+    def _note_start(self, t_ns: int) -> None:
+        if self._t0_ns is None:
+            self._t0_ns = int(t_ns)
+        if not self._recording_started:
+            self._recording_started = True
+            self.rec.send_recording_start_time_nanos(int(t_ns))
+
+    # ------------------------------------------------------------------ Sink protocol
+
+    def on_samples(self, t_ns: np.ndarray, y: np.ndarray) -> None:
+        """Raw samples (n,) int64 ns and (n, p): decimated to bucket means and buffered for display."""
+        self._check_open()
+        t_ns = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        y = np.asarray(y, dtype=np.float64)
+        if y.ndim == 1:
+            y = y.reshape(-1, 1)
+        if y.shape != (t_ns.shape[0], len(self.channels)):
+            raise DataError(f"samples of shape {y.shape} do not match {t_ns.shape[0]} times × "
+                            f"{len(self.channels)} channels", field="y")
+        if t_ns.size == 0:
+            return
+        self._note_start(t_ns[0])
+        if not self._bucket_ns:
+            return
+        bucket = t_ns // self._bucket_ns
+        starts = np.flatnonzero(np.r_[True, bucket[1:] != bucket[:-1]])
+        sums = np.add.reduceat(y, starts, axis=0)
+        counts = np.diff(np.r_[starts, t_ns.size])
+        last_t = t_ns[np.r_[starts[1:], t_ns.size] - 1]
+        ids = bucket[starts]
+        if self._raw_carry is not None:
+            c_id, c_sum, c_count, c_last = self._raw_carry
+            if ids[0] == c_id:
+                sums[0] += c_sum
+                counts[0] += c_count
+            else:
+                self._raw_t.append(np.array([c_last], np.int64))
+                self._raw_y.append((c_sum / c_count)[None, :])
+        done = slice(0, len(ids) - 1)  # the last bucket may continue in the next block
+        if len(ids) > 1:
+            self._raw_t.append(last_t[done])
+            self._raw_y.append(sums[done] / counts[done, None])
+        self._raw_carry = (int(ids[-1]), sums[-1].copy(), int(counts[-1]), int(last_t[-1]))
+        self._maybe_flush()
+
+    def on_windows(self, batch: WindowBatch) -> None:
+        """Per-window outputs: buffered and sent as columns (replay) or logged one by one (live)."""
+        self._check_open()
+        n = len(batch)
+        if n == 0:
+            return
+        sigma = np.asarray(batch.sigma, dtype=np.float64)
+        if sigma.shape != (n, self.rank):
+            raise DataError(f"sigma of shape {sigma.shape} does not match {n} windows × rank {self.rank}",
+                            field="sigma")
+        if batch.scores is not None and np.shape(batch.scores) != (n, len(self.parameters)):
+            raise DataError(f"scores of shape {np.shape(batch.scores)} do not match {n} windows × "
+                            f"{len(self.parameters)} parameters", field="scores")
+        self._note_start(int(batch.t_ns[0]))
+        if self.live:
+            self._log_windows_live(batch)
+        else:
+            self._pending.append(batch)
+            self._pending_n += n
+            self._maybe_flush()
+
+    def on_event(self, event: AlarmEvent | StreamEvent) -> None:
+        """An alarm raised (WARN) or cleared (INFO), or a stream event (WARN), as a TextLog row."""
+        self._check_open()
+        rr = self._rr
+        self._note_start(event.t_ns)
+        t0 = self._t0_ns if self._t0_ns is not None else event.t_ns
+        self.rec.reset_time()
+        self.rec.set_time(TIMELINE_TIME, timestamp=np.datetime64(int(event.t_ns), "ns"))
+        if isinstance(event, AlarmEvent):
+            self.rec.set_time(TIMELINE_WINDOW, sequence=int(event.window))
+            at = (event.t_ns - t0) / 1e9
+            onset = "" if event.onset_ns is None else f"; onset ≈ {(event.onset_ns - t0) / 1e9:.1f} s"
+            if event.kind == "raised":
+                text = (f"ALARM raised at {at:.1f} s (window {event.window}): statistic {event.statistic:.3g} "
+                        f"> threshold {event.threshold:.3g}{onset}; isolation: {_format_isolation(event.isolation)}")
+                level = rr.TextLogLevel.WARN
+            else:
+                text = (f"Alarm cleared at {at:.1f} s (window {event.window}): statistic {event.statistic:.3g} "
+                        f"≤ threshold {event.threshold:.3g}{onset}; isolation: {_format_isolation(event.isolation)}")
+                level = rr.TextLogLevel.INFO
+            self.rec.log(ENTITY_ALARM_LOG, rr.TextLog(text, level=level), strict=True)
+        else:
+            self.rec.log(ENTITY_STREAM_LOG, rr.TextLog(f"{event.kind}: {event.message}", level=rr.TextLogLevel.WARN),
+                         strict=True)
+        self.rec.reset_time()
+
+    def flush(self) -> None:
+        """Send everything buffered (windows and complete raw buckets)."""
+        self._send_pending()
+        self._send_raw()
+        self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        """Send what is buffered and finish the recording (the .rrd footer); safe to call more than once.
+
+        In serve mode with ``keep_serving``, after a clean end this blocks, serving, until Ctrl-C.
+        """
+        if self._closed:
+            return
+        clean_end = sys.exc_info()[0] is None
+        try:
+            if self._raw_carry is not None:
+                _, c_sum, c_count, c_last = self._raw_carry
+                self._raw_t.append(np.array([c_last], np.int64))
+                self._raw_y.append((c_sum / c_count)[None, :])
+                self._raw_carry = None
+            self.flush()
+            self.rec.flush()
+            if self.mode == "serve" and self.keep_serving and clean_end:
+                self._serve_until_interrupted()
+        finally:
+            self._shutdown()
+
+    def __enter__(self) -> RerunSink:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ internals
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ConfigError("the Rerun sink is closed", field="rerun")
+
+    def _maybe_flush(self) -> None:
+        if self._pending_n >= self.flush_windows or time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
+
+    def _send_pending(self) -> None:
+        if not self._pending:
+            return
+        batches, self._pending, self._pending_n = self._pending, [], 0
+        rr = self._rr
+        t_ns = np.concatenate([b.t_ns for b in batches])
+        index = np.concatenate([b.index for b in batches]).astype(np.int64)
+        indexes = [rr.TimeColumn(TIMELINE_TIME, timestamp=_timestamps(t_ns)),
+                   rr.TimeColumn(TIMELINE_WINDOW, sequence=index)]
+        cat = np.concatenate
+        series = (
+            (ENTITY_SIGMA, cat([np.asarray(b.sigma, np.float64) for b in batches])),
+            (ENTITY_STATISTIC, cat([np.asarray(b.statistic, np.float64) for b in batches])),
+            (ENTITY_THRESHOLD, cat([np.asarray(b.threshold, np.float64) for b in batches])),
+            (ENTITY_ALARM, cat([np.asarray(b.alarm, np.float64) for b in batches])),
+        )
+        for path, values in series:
+            self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values), strict=True)
+        # BarChart values are tensors, which send_columns does not partition in 0.41: log them row by row.
+        for b in batches:
+            if b.scores is not None:
+                self._log_scores(b.t_ns, b.index, np.asarray(b.scores, np.float64))
+
+    def _log_scores(self, t_ns: np.ndarray, index: np.ndarray, scores: np.ndarray) -> None:
+        rr = self._rr
+        for t, i, row in zip(t_ns, index, scores, strict=True):
+            if not np.isfinite(row).any():
+                continue
+            self.rec.set_time(TIMELINE_TIME, timestamp=np.datetime64(int(t), "ns"))
+            self.rec.set_time(TIMELINE_WINDOW, sequence=int(i))
+            self.rec.log(ENTITY_ISOLATION, rr.BarChart(row), strict=True)
+        self.rec.reset_time()
+
+    def _log_windows_live(self, batch: WindowBatch) -> None:
+        rr = self._rr
+        scores = None if batch.scores is None else np.asarray(batch.scores, np.float64)
+        for k in range(len(batch)):
+            self.rec.set_time(TIMELINE_TIME, timestamp=np.datetime64(int(batch.t_ns[k]), "ns"))
+            self.rec.set_time(TIMELINE_WINDOW, sequence=int(batch.index[k]))
+            self.rec.log(ENTITY_SIGMA, rr.Scalars(np.asarray(batch.sigma[k], np.float64)), strict=True)
+            self.rec.log(ENTITY_STATISTIC, rr.Scalars(float(batch.statistic[k])), strict=True)
+            self.rec.log(ENTITY_THRESHOLD, rr.Scalars(float(batch.threshold[k])), strict=True)
+            self.rec.log(ENTITY_ALARM, rr.Scalars(float(bool(batch.alarm[k]))), strict=True)
+            if scores is not None and np.isfinite(scores[k]).any():
+                self.rec.log(ENTITY_ISOLATION, rr.BarChart(scores[k]), strict=True)
+        self.rec.reset_time()
+
+    def _send_raw(self) -> None:
+        if not self._raw_t:
+            return
+        rr = self._rr
+        t_ns = np.concatenate(self._raw_t)
+        y = np.concatenate(self._raw_y)
+        self._raw_t, self._raw_y = [], []
+        self.rec.send_columns(ENTITY_RAW, indexes=[rr.TimeColumn(TIMELINE_TIME, timestamp=_timestamps(t_ns))],
+                              columns=rr.Scalars.columns(scalars=y), strict=True)
+
+    def _serve_until_interrupted(self) -> None:
+        print(f"Replay finished; serving the Rerun viewer at {self.web_url} until Ctrl-C", file=sys.stderr)
+        try:
+            while self._web_process is None or self._web_process.poll() is None:
+                time.sleep(0.5)
+        except KeyboardInterrupt:
+            print("stopped serving the Rerun viewer", file=sys.stderr)
+
+    def _shutdown(self) -> None:
+        self._closed = True
+        try:
+            self.rec.disconnect()  # flushes and finishes the sink (writes the .rrd footer)
+        finally:
+            proc, self._web_process = self._web_process, None
+            if proc is not None and proc.poll() is None:
+                try:
+                    os.killpg(proc.pid, signal.SIGTERM)
+                    proc.wait(timeout=5)
+                except (ProcessLookupError, subprocess.TimeoutExpired):
+                    try:
+                        os.killpg(proc.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+
+
+# ---------------------------------------------------------------------- command-line options
+
+
+def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the mutually exclusive ``--rerun-save | --rerun-connect | --rerun-serve | --rerun-spawn`` options."""
+    group = parser.add_argument_group("Rerun viewing")
+    mx = group.add_mutually_exclusive_group()
+    mx.add_argument("--rerun-save", metavar="OUT.rrd", help="write singular values, statistic and alarms to an "
+                    ".rrd file (open it with `rerun OUT.rrd`)")
+    mx.add_argument("--rerun-connect", metavar="URL", nargs="?", const=DEFAULT_CONNECT_URL,
+                    help=f"stream to a running Rerun viewer or server (default {DEFAULT_CONNECT_URL})")
+    mx.add_argument("--rerun-serve", action="store_true",
+                    help="serve a web viewer on 127.0.0.1 (prints the URL to open; keeps serving after the "
+                    "end until Ctrl-C)")
+    mx.add_argument("--rerun-spawn", action="store_true", help="start the native Rerun viewer (needs a display)")
+
+
+def sink_from_args(
+    args: argparse.Namespace,
+    *,
+    channels: Sequence[str],
+    rank: int,
+    parameters: Sequence[str] = (),
+    live: bool = False,
+    feature_label: str = "σ",
+    recording_name: str | None = None,
+) -> RerunSink | None:
+    """The :class:`RerunSink` the parsed options ask for, or None when no ``--rerun-*`` option was given."""
+    common = dict(channels=channels, rank=rank, parameters=parameters, live=live, feature_label=feature_label,
+                  recording_name=recording_name)
+    if getattr(args, "rerun_save", None):
+        return RerunSink(mode="save", target=args.rerun_save, **common)
+    if getattr(args, "rerun_connect", None):
+        return RerunSink(mode="connect", target=args.rerun_connect, **common)
+    if getattr(args, "rerun_serve", False):
+        return RerunSink(mode="serve", keep_serving=True, **common)
+    if getattr(args, "rerun_spawn", False):
+        return RerunSink(mode="spawn", **common)
+    return None
