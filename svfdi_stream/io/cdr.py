@@ -153,7 +153,7 @@ class _CdrDecoder(Decoder):
         keep = msgs.size > 0
         if not keep.all():
             self.empty += int((~keep).sum())
-            msgs = Messages(msgs.channel_id, msgs.buf, msgs.offset[keep], msgs.size[keep], msgs.log_time[keep])
+            msgs = msgs.take(keep)
         if len(msgs) == 0:
             return self._empty()
         t_out = np.empty(len(msgs), np.int64)

@@ -71,6 +71,10 @@ class Messages:
     def __len__(self) -> int:
         return int(self.offset.shape[0])
 
+    def take(self, sel: slice | np.ndarray) -> Messages:
+        """The messages ``sel`` (a slice or an index/boolean array) of this batch."""
+        return Messages(self.channel_id, self.buf, self.offset[sel], self.size[sel], self.log_time[sel])
+
     def data(self, i: int) -> memoryview:
         o = int(self.offset[i])
         return memoryview(self.buf)[o : o + int(self.size[i])]

@@ -258,8 +258,14 @@ class Recording:
         messages = 0
         for item in items:
             if isinstance(item, Messages) and item.channel_id in self._ids:
-                messages += len(item)
-                t, _ = dec.decode(item)
+                head = item.take(slice(0, _PEEK_SAMPLES))
+                messages += len(head)
+                try:
+                    t, _ = dec.decode(head)
+                except RecordingError:
+                    if dec.channels is None:
+                        raise
+                    break  # a later message is bad: blocks() yields what comes before it, then raises
                 times.append(t)
                 n += len(t)
                 if n >= _PEEK_SAMPLES and dec.channels is not None:
@@ -317,17 +323,13 @@ class Recording:
                 if item.channel_id not in self._ids:
                     continue
                 seen += len(item)
-                empty_before = dec.empty
-                t, y = dec.decode(item)
-                if dec.empty > empty_before:
-                    n_empty = dec.empty - empty_before
-                    at = int(item.log_time[0])
-                    yield StreamEvent("warning", at, f"{n_empty} empty messages skipped on {self.topic}")
-                if not len(t):
-                    continue
-                if self._columns is not None:
-                    y = y[:, self._columns]
-                yield from check.feed(t, y)
+                try:
+                    yield from self._decoded(dec, item, check)
+                except RecordingError:
+                    # yield the messages before the offending one, then raise its error
+                    for i in range(len(item)):
+                        yield from self._decoded(dec, item.take(slice(i, i + 1)), check)
+                    raise
             elif isinstance(item, ChannelInfo):
                 if item.topic == self.topic and _decode.encoding_of(item) == self.encoding:
                     self._ids.add(item.id)
@@ -348,6 +350,17 @@ class Recording:
                 file=self.path,
                 topic=self.topic,
             )
+
+    def _decoded(self, dec: _decode.Decoder, msgs: Messages, check: _TimeCheck) -> Iterator:
+        empty_before = dec.empty
+        t, y = dec.decode(msgs)
+        if dec.empty > empty_before:
+            n_empty = dec.empty - empty_before
+            yield StreamEvent("warning", int(msgs.log_time[0]), f"{n_empty} empty messages skipped on {self.topic}")
+        if len(t):
+            if self._columns is not None:
+                y = y[:, self._columns]
+            yield from check.feed(t, y)
 
     def read_all(self) -> tuple[np.ndarray, np.ndarray, list[StreamEvent]]:
         """All samples and events at once: ``(t_ns (N,), y (N, p), events)`` (raises like :meth:`blocks`)."""
