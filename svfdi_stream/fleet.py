@@ -87,10 +87,11 @@ def output_names(paths: Sequence[str | os.PathLike], outdir: str | os.PathLike) 
 
     while True:
         names = [name(i) for i in range(len(stems))]
-        counts: dict[str, int] = {}
-        for n in names:
-            counts[n] = counts.get(n, 0) + 1
-        grow = [i for i, n in enumerate(names) if counts[n] > 1 and depth[i] < len(stems[i])]
+        groups: dict[str, set[tuple[str, ...]]] = {}
+        for i, n in enumerate(names):
+            groups.setdefault(n, set()).add(stems[i])
+        # grow a name while another recording (not the same one given twice) has it too
+        grow = [i for i, n in enumerate(names) if len(groups[n]) > 1 and depth[i] < len(stems[i])]
         if not grow:
             break
         for i in grow:
@@ -167,7 +168,9 @@ def connect(scheduler: str | None = None, workers: int | None = None) -> Iterato
 
     with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
         cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, env=dict(_BLAS_ENV), silence_logs=logging.ERROR)
+                               dashboard_address=None, env=dict(_BLAS_ENV), silence_logs=logging.ERROR,
+                               # no dashboard; its bare HTTP endpoint (/health) on any free loopback port
+                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
     try:
         with Client(cluster, set_as_default=False) as client:
             client.register_plugin(SingleThreadedBlas())
