@@ -14,7 +14,8 @@ Faults, one file at a time:
 - a worker that dies mid-file (killed, out of memory) makes the scheduler run the file again on another
   worker, up to its ``allowed-failures``; a file that kills that many workers is reported as an error;
 - any other exception in a task is retried ``retries`` times (a flaky shared filesystem), then reported;
-- Ctrl-C cancels what is still running, shuts a local cluster down and returns what had finished.
+- Ctrl-C cancels what has not finished, shuts a local cluster down (an existing cluster lets tasks already
+  running go on to their end) and returns what had finished.
 
 Output MCAPs are written under a temporary name and renamed into place when finished, so ``outdir`` holds
 only complete files, also after a killed worker or Ctrl-C.
@@ -275,8 +276,9 @@ def replay_many(
             interrupted = True
             with contextlib.suppress(Exception):
                 client.cancel([f for i, f in enumerate(futures) if entries[i] is None], force=True)
-    for out in outputs:  # a task stopped mid-file (Ctrl-C, killed worker) leaves only a temporary file
-        if out is not None:
+    for i, out in enumerate(outputs):  # a task stopped mid-file (killed worker, Ctrl-C) leaves a temporary file
+        # after Ctrl-C on an existing cluster, running tasks go on to their end: leave theirs to be renamed
+        if out is not None and (entries[i] is not None or scheduler is None):
             for partial in glob.glob(glob.escape(out) + ".*.partial"):
                 with contextlib.suppress(OSError):
                     os.remove(partial)
