@@ -102,6 +102,7 @@ class Recording:
         channels: Iterable[str] | None = None,
     ) -> None:
         self.path = os.fspath(path)
+        self._damage: Damage | None = None  # first damage seen before the data was read
         try:
             f = open(self.path, "rb")  # noqa: SIM115 - closed below
         except OSError as exc:
@@ -112,7 +113,12 @@ class Recording:
                 found = list(summary.channels.values())
                 counts = summary.message_counts
             else:  # not finished or damaged: find the channels by reading it through
-                found = [item for item in self._guarded(read_items(f)) if isinstance(item, ChannelInfo)]
+                found = []
+                for item in self._guarded(read_items(f)):
+                    if isinstance(item, ChannelInfo):
+                        found.append(item)
+                    elif isinstance(item, Damage) and self._damage is None:
+                        self._damage = item
                 counts = None
         self._counts = counts
         self._stream = False
@@ -137,6 +143,7 @@ class Recording:
         self = cls.__new__(cls)
         self.path = name
         self._counts = None
+        self._damage = None
         self._stream = True
         self._once: Iterator | None = None
         live = self._guarded(read_items(fileobj))
@@ -147,6 +154,7 @@ class Recording:
             if isinstance(item, ChannelInfo):
                 found.append(item)
             elif isinstance(item, Messages | Damage):
+                self._damage = item if isinstance(item, Damage) else None
                 break
         replay = iter(seen)
 
@@ -193,9 +201,14 @@ class Recording:
 
         return gen()
 
+    def _unreadable(self, what: str, topic: str | None = None) -> RecordingError:
+        if self._damage is not None:
+            what = f"{what} before the damage at byte {self._damage.offset}: {self._damage.message}"
+        return RecordingError(what, file=self.path, topic=topic)
+
     def _setup(self, found: list[ChannelInfo], topic: str | None, field: str | None, channels) -> None:
         if not found:
-            raise RecordingError("the recording holds no channels", file=self.path)
+            raise self._unreadable("the recording holds no channels")
         supported = [c for c in found if _decode.encoding_of(c)]
         if topic is None:
             topics = sorted({c.topic for c in supported})
@@ -265,17 +278,21 @@ class Recording:
                 except RecordingError:
                     if dec.channels is None:
                         raise
+                    if not n:  # raises when the first message itself is bad
+                        self._new_decoder().decode(head.take(slice(0, 1)))
                     break  # a later message is bad: blocks() yields what comes before it, then raises
                 times.append(t)
                 n += len(t)
                 if n >= _PEEK_SAMPLES and dec.channels is not None:
                     break
-            elif isinstance(item, Damage) and item.fatal:
-                break
+            elif isinstance(item, Damage):
+                self._damage = self._damage or item
+                if item.fatal:
+                    break
         if dec.channels is None:
             if messages:
                 raise RecordingError(f"all {messages} messages are empty", file=self.path, topic=self.topic)
-            raise RecordingError("the topic has no messages", file=self.path, topic=self.topic)
+            raise self._unreadable("the topic has no messages", self.topic)
         self._columns = self._column_index(dec.channels)
         self.channels = tuple(dec.channels[i] for i in self._columns) if self._columns is not None else dec.channels
         t = np.concatenate(times) if times else np.empty(0, np.int64)
