@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 from scipy.linalg import expm, solve_discrete_lyapunov
 
-from svfdi_stream.config import NUMBA_OPTIONS
+from svfdi_stream.config import JIT
 from svfdi_stream.errors import ConfigError
 from svfdi_stream.plants import Plant, StateSpace
 
@@ -120,7 +120,7 @@ def discretize(ss: StateSpace, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return e[:n, :n], e[:n, n:]
 
 
-@njit(**NUMBA_OPTIONS)
+@njit(**JIT)
 def _propagate(Ad, Bd, C, D, x0, u, y_out):  # pragma: no cover - compiled
     """y_out[k] = C x[k] + D u[k]; x[k+1] = Ad x[k] + Bd u[k]. Returns the state after the last sample."""
     n = Ad.shape[0]
