@@ -1,0 +1,246 @@
+"""Choose the window configuration from nominal data, and say why.
+
+The choices (symbols as in :mod:`svfdi_stream.features`):
+
+- feature: impulse-like data (spiky second differences, or a decaying envelope) → the paper's singular
+  values (``sv``); stationary ambient data → the subspace tilt (``subspace``).
+- decimation Q: the highest significant frequency f_max (where 99 % of the standardised spectrum's power
+  lies below) should stay under 1/8 of the decimated rate, so Q = floor(rate / (8 f_max)), at least 1.
+- block rows L: the block span L·Q/rate at least 0.6 of the slowest period T_slow (the lowest spectral
+  peak, or the correlation time for data without peaks), so that future and past (2L samples) cover
+  more than a period; bounded so that pL stays ≤ 96.
+- window: about 20 slowest periods (60-120 s for a 0.3 Hz mode), but short enough that the nominal data
+  holds at least 16 windows' worth (the statistics are fitted on half of it and calibrated on the other);
+  K = window - 2L + 1 (subspace) or window - L + 1 (sv), at least 4 pL.
+- hop: a sixth of the window (overlapping windows, accounted for in the calibration).
+- rank r: for the subspace, the largest gap among the leading canonical correlations of the nominal
+  CVA-weighted Hankel; for the singular values, 2 per spectral peak (at most pL).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+from scipy import signal
+
+from svfdi_stream.errors import ConfigError, DataError
+
+__all__ = ["Config", "auto_configure"]
+
+FEATURES = ("sv", "subspace")
+
+
+@dataclass(frozen=True)
+class Config:
+    """The window configuration of a signature.
+
+    Attributes
+    ----------
+    feature : "sv" or "subspace"
+    rate_hz : float, input sample rate
+    decimate : int, Q
+    rows : int, L block rows
+    cols : int, K columns
+    rank : int, r
+    hop : int, decimated samples between windows
+    normalise : str, singular-value normalisation ("energy", "sigma1", "raw")
+    reason : str, why these values were chosen
+    """
+
+    feature: str
+    rate_hz: float
+    decimate: int
+    rows: int
+    cols: int
+    rank: int
+    hop: int
+    normalise: str = "energy"
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        if self.feature not in FEATURES:
+            raise ConfigError(f"feature must be one of {', '.join(FEATURES)}, got {self.feature!r}",
+                              field="--feature")
+        for name in ("decimate", "rows", "cols", "rank", "hop"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
+                raise ConfigError(f"{name} must be a positive integer, got {v!r}", field=f"--{name}")
+        if not self.rate_hz > 0:
+            raise ConfigError(f"rate must be positive, got {self.rate_hz}", field="rate_hz")
+
+    @property
+    def span(self) -> int:
+        """Decimated samples per window."""
+        return (2 * self.rows if self.feature == "subspace" else self.rows) + self.cols - 1
+
+    @property
+    def window_s(self) -> float:
+        return self.span * self.decimate / self.rate_hz
+
+    @property
+    def hop_s(self) -> float:
+        return self.hop * self.decimate / self.rate_hz
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["window_s"], d["hop_s"] = self.window_s, self.hop_s
+        return d
+
+    @staticmethod
+    def from_json(d: dict) -> Config:
+        keys = ("feature", "rate_hz", "decimate", "rows", "cols", "rank", "hop", "normalise", "reason")
+        return Config(**{k: d[k] for k in keys if k in d})
+
+    def describe(self) -> str:
+        return (f"feature={self.feature} decimate={self.decimate} rows(L)={self.rows} cols(K)={self.cols} "
+                f"rank(r)={self.rank} hop={self.hop} (window {self.window_s:g} s, every {self.hop_s:g} s)")
+
+
+def _spectrum(segments: list[np.ndarray], rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Welch PSD averaged over segments and over standardised channels."""
+    acc, f = None, None
+    for y in segments:
+        z = (y - y.mean(0)) / np.where(y.std(0) > 0, y.std(0), 1.0)
+        n = min(z.shape[0], 4096)
+        if n < 16:
+            continue
+        f, P = signal.welch(z, fs=rate_hz, nperseg=n, axis=0)
+        P = P.mean(axis=1)
+        acc = P * z.shape[0] if acc is None else acc + P * z.shape[0]
+    if acc is None:
+        raise DataError("nominal data too short to configure windows (fewer than 16 samples)")
+    return f, acc
+
+
+def _impulse_like(segments: list[np.ndarray]) -> tuple[bool, str]:
+    kurt, decay = 0.0, 1.0
+    for y in segments:
+        if y.shape[0] < 32:
+            continue
+        d2 = np.diff(y, 2, axis=0)
+        d2 = d2 - d2.mean(0)
+        v = (d2 ** 2).mean(0)
+        k = np.where(v > 0, (d2 ** 4).mean(0) / np.maximum(v, 1e-300) ** 2 - 3.0, 0.0)
+        kurt = max(kurt, float(k.max()))
+        q = y.shape[0] // 8
+        first = np.sqrt(((y[:q] - y.mean(0)) ** 2).mean())
+        last = np.sqrt(((y[-q:] - y.mean(0)) ** 2).mean())
+        decay = max(decay, float(first / max(last, 1e-300)))
+    if kurt > 10.0:
+        return True, f"second differences are spiky (excess kurtosis {kurt:.0f} > 10): impulse-like data"
+    if decay > 3.0:
+        return True, f"the envelope decays (first/last eighth rms ratio {decay:.1f} > 3): free-decay data"
+    return False, f"stationary data (second-difference excess kurtosis {kurt:.1f}, envelope ratio {decay:.1f})"
+
+
+def auto_configure(segments: list[np.ndarray], *, rate_hz: float, feature: str = "auto",
+                   decimate: int | None = None, rows: int | None = None, cols: int | None = None,
+                   rank: int | None = None, hop: int | None = None, normalise: str = "energy") -> Config:
+    """Choose every option not given from the nominal ``segments`` (each (n, p)); see the module doc.
+
+    Returns a :class:`Config` whose ``reason`` says what was chosen and why.
+    """
+    segs = [np.asarray(s, float) for s in segments]
+    if not segs or any(s.ndim != 2 for s in segs):
+        raise DataError("nominal data must be one or more (n, p) arrays")
+    p = segs[0].shape[1]
+    n_total = sum(s.shape[0] for s in segs)
+    longest = max(s.shape[0] for s in segs)
+    why: list[str] = []
+
+    if feature == "auto":
+        imp, text = _impulse_like(segs)
+        feature = "sv" if imp else "subspace"
+        why.append(f"feature {feature}: {text}")
+    elif feature not in FEATURES:
+        raise ConfigError(f"feature must be auto, sv or subspace, got {feature!r}", field="--feature")
+    else:
+        why.append(f"feature {feature}: given")
+
+    f, P = _spectrum(segs, rate_hz)
+    P = np.asarray(P)
+    P[0] = 0.0  # the mean
+    cum = np.cumsum(P) / max(P.sum(), 1e-300)
+    f_max = float(f[min(np.searchsorted(cum, 0.99), len(f) - 1)])
+    f_max = max(f_max, f[1])
+    # spectral peaks: local maxima at least 1 % of the largest, above the smoothed floor
+    peaks, _ = signal.find_peaks(P, height=P.max() * 0.01, prominence=P.max() * 0.005)
+    if len(peaks):
+        f_slow = float(f[peaks[0]])
+        t_slow = 1.0 / f_slow
+        slow_text = f"slowest spectral peak {f_slow:.3g} Hz (period {t_slow:.3g} s)"
+    else:
+        z = segs[int(np.argmax([s.shape[0] for s in segs]))]
+        z = (z - z.mean(0)) / np.where(z.std(0) > 0, z.std(0), 1.0)
+        lags = min(z.shape[0] // 4, 2000)
+        ac = np.array([np.mean(np.sum(z[k:] * z[:z.shape[0] - k], axis=1)) for k in range(lags)]) / p
+        below = np.nonzero(ac < np.exp(-1.0))[0]
+        tau = (below[0] if len(below) else lags) / rate_hz
+        t_slow = max(2.0 * np.pi * tau, 2.0 / rate_hz)
+        slow_text = f"no spectral peak; correlation time {tau:.3g} s (time scale 2πτ = {t_slow:.3g} s)"
+
+    if decimate is None:
+        decimate = max(1, int(np.floor(rate_hz / (8.0 * f_max))))
+        # keep enough decimated samples in the nominal data
+        while decimate > 1 and n_total / decimate < 400:
+            decimate -= 1
+        why.append(f"decimate {decimate}: 99 % of the power lies below {f_max:.3g} Hz, kept under 1/8 of "
+                   f"the decimated rate {rate_hz / decimate:.3g} Hz (Chebyshev anti-alias filter)")
+    else:
+        why.append(f"decimate {decimate}: given")
+    rate_d = rate_hz / decimate
+    n_dec = n_total / decimate
+    longest_dec = longest // decimate
+
+    if rows is None:
+        rows = int(np.ceil(0.6 * t_slow * rate_d))
+        rows = max(2, min(rows, 96 // p if p <= 48 else 2, int(longest_dec // 12) or 2))
+        why.append(f"rows {rows}: block span {rows / rate_d:.3g} s against the {slow_text}")
+    else:
+        why.append(f"rows {rows}: given")
+
+    base = 2 * rows if feature == "subspace" else rows
+    if cols is None:
+        target = int(round(20.0 * t_slow * rate_d))
+        target = max(target, base + 4 * p * rows)
+        cap = int(min(n_dec / 16.0, longest_dec))
+        span = max(min(target, cap), base + 2 * p * rows, base + 8)
+        span = min(span, longest_dec)
+        cols = span - base + 1
+        if cols < 2:
+            raise DataError(f"nominal data too short: {longest} samples give no window with {rows} block rows")
+        why.append(f"cols {cols}: window {span / rate_d:.3g} s (about 20 slowest periods, at most 1/16 of the "
+                   f"{n_total / rate_hz:.3g} s of nominal data)")
+    else:
+        why.append(f"cols {cols}: given")
+    span = base + cols - 1
+
+    if hop is None:
+        hop = max(1, span // 6)
+        why.append(f"hop {hop}: a sixth of the window ({hop / rate_d:.3g} s)")
+    else:
+        why.append(f"hop {hop}: given")
+
+    if rank is None:
+        if feature == "subspace":
+            from svfdi_stream.features import Decimator, fit_subspace_reference
+
+            dec = []
+            for s in segs:
+                z, _ = Decimator(channels=p, factor=decimate).update(s)
+                dec.append(z)
+            ref = fit_subspace_reference(dec, rows=rows, rank=None)
+            rank = ref.U0.shape[1]
+            sv = ref.sv
+            why.append(f"rank {rank}: the largest gap in the nominal canonical correlations "
+                       f"({sv[rank - 1]:.3g} → {sv[rank]:.3g})")
+        else:
+            rank = int(min(p * rows, cols, max(2, 2 * max(len(peaks), 1) + 1)))
+            why.append(f"rank {rank}: two per spectral peak ({len(peaks)}) plus one")
+    else:
+        why.append(f"rank {rank}: given")
+
+    cfg = Config(feature=feature, rate_hz=float(rate_hz), decimate=int(decimate), rows=int(rows), cols=int(cols),
+                 rank=int(rank), hop=int(hop), normalise=normalise)
+    return replace(cfg, reason="; ".join(why))

@@ -1,0 +1,232 @@
+"""The streaming monitor: features → calibrated tests → alarm state → isolation, per window.
+
+Per window the monitor computes the feature (see :mod:`svfdi_stream.features`), the omnibus T², the
+directional GLR (when the signature has fault directions) and a CUSUM over the primary statistic (the GLR,
+else T²). Each test is thresholded at its own calibrated threshold; the window's ``statistic`` is the
+largest ratio statistic / threshold over the tests, so ``threshold`` is 1. The alarm state machine raises
+after ``raise_windows`` consecutive windows at or above 1 and clears after ``clear_windows`` consecutive
+windows below ``clear_ratio``. The onset estimate is the end of the last window at which the CUSUM was at
+zero before the raise. The isolation ranks the parameters on the feature pooled over every window that
+starts at or after the onset (all windows since the onset when none does yet), at the raise and again at
+every window while the alarm is raised.
+
+Streaming equals batch: any split of the samples into blocks gives the same windows, statistics and
+events.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from svfdi_stream.comparator import AlarmState, Cusum, DirectionalGLR, Omnibus
+from svfdi_stream.errors import DataError
+from svfdi_stream.isolation import rank_parameters
+from svfdi_stream.results import AlarmEvent, Hypothesis, WindowBatch
+
+__all__ = ["Monitor", "MonitorUpdate"]
+
+HISTORY_WINDOWS = 4096  # windows kept for pooling since the onset
+
+
+@dataclass
+class MonitorUpdate:
+    """What one ``update`` produced: the windows' outputs and the alarm events, in order."""
+
+    windows: WindowBatch
+    events: list[AlarmEvent] = field(default_factory=list)
+
+
+@dataclass
+class _Alarm:
+    raised_ns: int
+    onset_ns: int | None
+    statistic: float
+    at_raise: tuple[Hypothesis, ...]
+    latest: tuple[Hypothesis, ...]
+    cleared_ns: int | None = None
+    peak: float = 0.0
+
+
+class Monitor:
+    """Watch a stream against a signature.
+
+    Parameters
+    ----------
+    signature : Signature
+    raise_windows, clear_windows, clear_ratio : alarm hysteresis (see :class:`AlarmState`)
+
+    Examples
+    --------
+    >>> mon = Monitor(signature)                                   # doctest: +SKIP
+    >>> up = mon.update(y_block, t_ns_block)                       # doctest: +SKIP
+    >>> up.windows.statistic, [e.kind for e in up.events]          # doctest: +SKIP
+    """
+
+    def __init__(self, signature, *, raise_windows: int = 2, clear_windows: int = 3,
+                 clear_ratio: float = 0.7) -> None:
+        self.signature = signature
+        self._feature = signature.make_feature()
+        mean = np.asarray(signature.stats["mean"], float)
+        P = signature.precision
+        tests = signature.thresholds["tests"]
+        self._omnibus = Omnibus(mean=mean, precision=P)
+        self._h_omni = float(tests["omnibus"]["threshold"])
+        self._dirs = signature.directions
+        self._glr = None
+        if self._dirs is not None:
+            self._glr = DirectionalGLR(mean=mean, precision=P, directions=self._dirs.J)
+            self._h_glr = float(tests["glr"]["threshold"])
+        c = tests["cusum"]
+        self._cusum = Cusum(source=None, center=c["center"], spread=c["spread"], k=c["k"])
+        self._h_cusum = float(c["threshold"])
+        self._state = AlarmState(raise_windows=raise_windows, clear_windows=clear_windows, clear_ratio=clear_ratio)
+        self._pooled0 = np.asarray(signature.stats.get("pooled_nominal", np.zeros(mean.shape)), float)
+        self._window = 0
+        self._samples_since_reset = 0
+        self._t_hist: deque[int] = deque(maxlen=HISTORY_WINDOWS)
+        self._cum_hist: deque[np.ndarray] = deque(maxlen=HISTORY_WINDOWS)
+        self._cum = None
+        self._reset_t: int | None = None
+        self._alarms: list[_Alarm] = []
+        self._open: _Alarm | None = None
+        self._window_ns = int(round(signature.config.window_s * 1e9))
+
+    # ------------------------------------------------------------------ read-only state
+    @property
+    def rank(self) -> int:
+        return int(self._feature.dims[2])
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        return self.signature.parameters
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        return self.signature.channels
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return self.signature.config.to_json()
+
+    @property
+    def alarm(self) -> bool:
+        return self._state.active
+
+    @property
+    def windows(self) -> int:
+        return self._window
+
+    # ------------------------------------------------------------------ streaming
+    def reset(self) -> None:
+        """After a gap in the stream: windows restart from new samples; the alarm state is kept."""
+        self._feature.reset()
+        self._samples_since_reset = 0
+
+    def update(self, y: np.ndarray, t_ns: np.ndarray) -> MonitorUpdate:
+        """Consume a block of samples (n, p) with their times (n,) in ns."""
+        y = np.asarray(y, float)
+        t_ns = np.asarray(t_ns, np.int64)
+        if y.ndim != 2 or y.shape[1] != len(self.channels) or t_ns.shape != (y.shape[0],):
+            raise DataError(f"expected y of shape (n, {len(self.channels)}) and t_ns of shape (n,), got "
+                            f"{y.shape} and {t_ns.shape}", field="y")
+        feats = self._feature.update(y)
+        n = feats.shape[0]
+        q = len(self.parameters)
+        if n == 0:
+            self._samples_since_reset += y.shape[0]
+            return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters))
+        ends = self._feature.end_index - self._samples_since_reset
+        t_end = t_ns[ends]
+        self._samples_since_reset += y.shape[0]
+        pools = self._feature.pool
+        stat_o = self._omnibus.update(feats) / self._h_omni
+        ratio = stat_o.copy()
+        scores = np.zeros((n, q)) if q else None
+        if self._glr is not None:
+            g = self._glr.update(feats)
+            ratio = np.maximum(ratio, g / self._h_glr)
+            primary = g
+        else:
+            primary = stat_o * self._h_omni
+        alarm = np.empty(n, bool)
+        events: list[AlarmEvent] = []
+        index = np.arange(self._window, self._window + n, dtype=np.int64)
+        for i in range(n):
+            t = int(t_end[i])
+            c = self._cusum.step(float(primary[i]))
+            if c == 0.0:
+                self._reset_t = t
+            ratio[i] = max(ratio[i], c / self._h_cusum)
+            self._cum = pools[i].copy() if self._cum is None else self._cum + pools[i]
+            self._t_hist.append(t)
+            self._cum_hist.append(self._cum.copy())
+            kind = self._state.step(float(ratio[i]))
+            if kind == "raised":
+                onset = self._reset_t if self._reset_t is not None and self._reset_t < t else None
+                iso = self._isolate(onset, t)
+                self._open = _Alarm(t, onset, float(ratio[i]), iso, iso, peak=float(ratio[i]))
+                self._alarms.append(self._open)
+                events.append(AlarmEvent("raised", t, int(index[i]), float(ratio[i]), 1.0, onset, iso))
+            elif self._open is not None:
+                self._open.peak = max(self._open.peak, float(ratio[i]))
+                self._open.latest = self._isolate(self._open.onset_ns, t)
+                if kind == "cleared":
+                    self._open.cleared_ns = t
+                    events.append(AlarmEvent("cleared", t, int(index[i]), float(ratio[i]), 1.0,
+                                             self._open.onset_ns, self._open.latest))
+                    self._open = None
+            alarm[i] = self._state.active
+            if scores is not None and self._open is not None:
+                by = {h.parameter: h.score for h in self._open.latest}
+                scores[i] = [by.get(p, 0.0) for p in self.parameters]
+        self._window += n
+        batch = WindowBatch(t_ns=t_end.astype(np.int64), index=index, sigma=self._feature.sigma.copy(),
+                            statistic=ratio, threshold=np.ones(n), alarm=alarm, scores=scores,
+                            parameters=self.parameters)
+        return MonitorUpdate(batch, events)
+
+    def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[Hypothesis, ...]:
+        """Rank parameters on the pool vectors of the windows since the onset."""
+        if self._dirs is None or not self._cum_hist:
+            return ()
+        times = np.fromiter(self._t_hist, np.int64, len(self._t_hist))
+        last = len(times) - 1
+        if onset_ns is None:
+            first = last
+        else:
+            full = np.nonzero(times - self._window_ns >= onset_ns)[0]
+            after = np.nonzero(times > onset_ns)[0]
+            first = int(full[0]) if len(full) else (int(after[0]) if len(after) else last)
+        count = last - first + 1
+        total = self._cum_hist[last] - (self._cum_hist[first - 1] if first > 0 else 0.0)
+        pooled = self._feature.from_pooled(total / count) - self._pooled0
+        # windows that began before the onset hold the change over part of their span only: to first order
+        # the pooled deviation is drift × (mean covered fraction) × direction
+        if onset_ns is None:
+            covered = 1.0
+        else:
+            frac = np.clip((times[first:] - onset_ns) / max(self._window_ns, 1), 0.0, 1.0)
+            covered = float(max(frac.mean(), 0.25))
+        hyps = rank_parameters(self._dirs, self.signature.precision, pooled)
+        return tuple(Hypothesis(h.parameter, h.score, h.drift / covered) for h in hyps)
+
+    def finish(self) -> list[AlarmEvent]:
+        """End of the stream: alarms still raised stay open (``cleared_s`` null); no new events."""
+        return []
+
+    # ------------------------------------------------------------------ reporting
+    def summary(self, t0_ns: int) -> dict[str, Any]:
+        """The replay JSON fields except ``samples``."""
+        def s(t: int | None) -> float | None:
+            return None if t is None else (int(t) - int(t0_ns)) / 1e9
+
+        alarms = [{"raised_s": s(a.raised_ns), "cleared_s": s(a.cleared_ns), "onset_s": s(a.onset_ns),
+                   "statistic": a.statistic,
+                   "isolation_at_raise": [h.to_json() for h in a.at_raise],
+                   "isolation": [h.to_json() for h in a.latest]} for a in self._alarms]
+        return {"windows": int(self._window), "first_alarm_s": alarms[0]["raised_s"] if alarms else None,
+                "config": self.config, "alarms": alarms}

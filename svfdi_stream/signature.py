@@ -1,0 +1,395 @@
+"""The nominal signature: configuration, reference, statistics, calibrated thresholds, fault directions.
+
+Learning (:meth:`Signature.learn`) from one or more nominal segments (n_i × p arrays):
+
+1. configuration: given, or chosen by :func:`svfdi_stream.autoconfig.auto_configure`;
+2. reference: per-channel standardisation and (subspace) the CVA weights and nominal subspaces U0, V0, U0⊥
+   from the correlation Hankel pooled over all nominal data;
+3. statistics by cross-fitting: the windows are split in two contiguous folds (a gap of one window
+   span between them so no sample is in both); mean μ and covariance Σ are fitted on one fold and the
+   statistics computed on the other, both ways; the thresholds are calibrated only on these held-out
+   statistics. The stored μ, Σ are then fitted on all windows. Σ is shrunk towards its diagonal with the
+   Ledoit-Wolf intensity computed for the *effective* number of windows n_eff = n · hop / span (the
+   windows overlap);
+4. thresholds: a tail model per statistic (a generalised Pareto fit to the held-out values above their
+   80 % quantile, or a moment-matched scaled χ² when too few), the extremal index θ (exceedance clusters
+   per exceedance, from the held-out sequence) and the windows per hour give the threshold with
+   P(exceed) = F_s / (windows per hour · θ) for the share F_s of ``false_alarms_per_hour`` of statistic s;
+5. fault directions (model or labelled recordings), their detectability and isolability.
+
+The file is JSON with ``"format": "svfdi-signature"`` and a ``"version"``; newer versions and foreign files
+are refused with :class:`~svfdi_stream.errors.SignatureError` naming the file.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats as _st
+
+from svfdi_stream.autoconfig import Config, auto_configure
+from svfdi_stream.errors import ConfigError, DataError, SignatureError
+from svfdi_stream.features import (
+    Decimator,
+    SingularValueFeature,
+    SubspaceFeature,
+    SubspaceReference,
+    fit_subspace_reference,
+)
+from svfdi_stream.isolation import (
+    Directions,
+    detectability,
+    extract,
+    isolability,
+    labelled_directions,
+    model_directions,
+)
+
+FORMAT = "svfdi-signature"
+VERSION = 1
+DEFAULT_FALSE_ALARMS_PER_HOUR = 1.0 / 24.0
+
+__all__ = ["Signature", "FORMAT", "VERSION", "calibrate_threshold", "shrunk_covariance"]
+
+
+def _arr(v: Any) -> Any:
+    return v.tolist() if isinstance(v, np.ndarray) else v
+
+
+def shrunk_covariance(X: np.ndarray, n_eff: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Mean, covariance shrunk towards its diagonal (Ledoit-Wolf intensity for n_eff samples), intensity."""
+    n, d = X.shape
+    mu = X.mean(axis=0)
+    E = X - mu
+    S = E.T @ E / n
+    T = np.diag(np.diag(S))
+    # Ledoit-Wolf: λ = Σ var(s_ij) / Σ (s_ij - t_ij)², var(s_ij) ≈ mean((e_i e_j - s_ij)²) / n_eff
+    var = ((E ** 2).T @ (E ** 2) / n - S ** 2) / max(n_eff, 1.0)
+    off = ~np.eye(d, dtype=bool)
+    num = float(var[off].sum())
+    den = float(((S - T) ** 2)[off].sum())
+    lam = 1.0 if den <= 0 else float(np.clip(num / den, 0.0, 1.0))
+    C = (1 - lam) * S + lam * T
+    floor = 1e-12 * max(float(np.trace(C)) / d, 1e-300)
+    C = C + floor * np.eye(d)
+    return mu, C, lam
+
+
+def _extremal_index(values: np.ndarray, level: float, run: int) -> float:
+    """Runs estimator: clusters (exceedances separated by more than ``run`` windows) per exceedance."""
+    idx = np.nonzero(values >= level)[0]
+    if len(idx) == 0:
+        return 1.0
+    clusters = 1 + int(np.sum(np.diff(idx) > run))
+    return float(clusters / len(idx))
+
+
+def calibrate_threshold(values: Sequence[np.ndarray], *, alarms_per_hour: float, windows_per_hour: float,
+                        run: int) -> dict:
+    """Threshold for ``alarms_per_hour`` exceedance clusters from held-out null ``values`` (one array per
+    contiguous sequence of windows). Returns the threshold and how it was obtained."""
+    seqs = [np.asarray(v, float) for v in values if len(v)]
+    allv = np.concatenate(seqs) if seqs else np.empty(0)
+    if len(allv) < 8:
+        raise DataError(f"only {len(allv)} held-out nominal windows: too few to calibrate a threshold "
+                        "(give more nominal data, or a shorter window)")
+    u = float(np.quantile(allv, 0.8))
+    theta = float(np.mean([_extremal_index(s, u, run) for s in seqs]))
+    theta = float(np.clip(theta, 1.0 / max(run, 1), 1.0))
+    alpha = alarms_per_hour / (windows_per_hour * theta)
+    alpha = float(min(alpha, 0.2))
+    exc = allv[allv > u] - u
+    info: dict[str, Any] = {"alpha_per_window": alpha, "extremal_index": theta, "held_out_windows": int(len(allv)),
+                            "held_out_max": float(allv.max()), "tail_level": u}
+    if len(exc) >= 20:
+        xi, _, sigma = _st.genpareto.fit(exc, floc=0.0)
+        xi = float(np.clip(xi, -0.5, 0.5))
+        sigma = float(np.mean(exc) * (1 - xi)) if not np.isfinite(sigma) or sigma <= 0 else float(sigma)
+        q = alpha / 0.2  # P(X > h | X > u) with P(X > u) = 0.2
+        h = u + float(_st.genpareto.ppf(1 - q, xi, loc=0.0, scale=sigma))
+        info.update(tail="generalised Pareto above the 80 % quantile", shape=xi, scale=sigma, exceedances=len(exc))
+    else:
+        m, v = float(allv.mean()), float(allv.var())
+        a = v / (2 * m) if m > 0 and v > 0 else 1.0
+        nu = 2 * m * m / v if m > 0 and v > 0 else 1.0
+        h = float(a * _st.chi2.isf(alpha, nu))
+        info.update(tail="moment-matched scaled chi-square", scale=a, dof=nu)
+    info["threshold"] = float(max(h, allv.max() * 0 + u))
+    return info
+
+
+@dataclass
+class Signature:
+    """A learned nominal signature (see the module docstring)."""
+
+    config: Config
+    channels: tuple[str, ...]
+    reference: dict[str, Any]
+    stats: dict[str, Any]
+    thresholds: dict[str, Any]
+    directions: Directions | None = None
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
+    _text: str | None = field(default=None, repr=False, compare=False)
+
+    # ------------------------------------------------------------------ features
+    def make_feature(self):
+        """A fresh streaming feature extractor of this signature's configuration."""
+        return _make_feature(self.config, len(self.channels), self.reference)
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        return () if self.directions is None else self.directions.parameters
+
+    @property
+    def precision(self) -> np.ndarray:
+        if not hasattr(self, "_precision"):
+            self._precision = np.linalg.inv(np.asarray(self.stats["covariance"], float))
+        return self._precision
+
+    def check_channels(self, channels: Sequence[str], *, file: str | None = None) -> None:
+        """Refuse data whose channel names or order differ from the signature's."""
+        got = tuple(channels)
+        if got != self.channels:
+            raise SignatureError(f"recording channels {', '.join(got)} differ from the signature's "
+                                 f"{', '.join(self.channels)}", file=file, field="channels")
+
+    # ------------------------------------------------------------------ learning
+    @classmethod
+    def learn(cls, nominal: Sequence[np.ndarray] | np.ndarray, *, rate_hz: float, channels: Sequence[str],
+              config: Config | None = None, feature: str = "auto", decimate: int | None = None,
+              rows: int | None = None, cols: int | None = None, rank: int | None = None, hop: int | None = None,
+              false_alarms_per_hour: float = DEFAULT_FALSE_ALARMS_PER_HOUR, model=None,
+              model_options: dict | None = None, fault_recordings: Sequence[tuple[str, float, np.ndarray, str]] = (),
+              sources: Sequence[dict] = (), command: str = "") -> Signature:
+        """Learn a signature from nominal segments.
+
+        Parameters
+        ----------
+        nominal : (n, p) array or list of them (separate recordings; windows never span two)
+        rate_hz : float, input sample rate
+        channels : channel names, in column order
+        config : Config, optional; otherwise chosen from the data with the given overrides
+        false_alarms_per_hour : target false-alarm rate of the calibrated thresholds
+        model : a :class:`~svfdi_stream.plants.Plant` for model fault directions, optional
+        fault_recordings : [(parameter, relative drift, y, source name)] labelled recordings, optional
+        sources : provenance entries ({"file", "sha256", ...}) of the nominal data
+        """
+        segs = [np.asarray(nominal, float)] if isinstance(nominal, np.ndarray) else [np.asarray(s, float)
+                                                                                   for s in nominal]
+        p = len(channels)
+        for s in segs:
+            if s.ndim != 2 or s.shape[1] != p:
+                raise DataError(f"nominal data must be (n, {p}) arrays, got {s.shape}")
+            if not np.all(np.isfinite(s)):
+                raise DataError("nominal data contain NaN or infinity")
+        if not false_alarms_per_hour > 0:
+            raise ConfigError("false alarms per hour must be positive", field="--false-alarms-per-hour")
+        if config is None:
+            config = auto_configure(segs, rate_hz=rate_hz, feature=feature, decimate=decimate, rows=rows,
+                                    cols=cols, rank=rank, hop=hop)
+        cfg = config
+        if any(s.shape[0] // cfg.decimate < cfg.span for s in segs):
+            segs = [s for s in segs if s.shape[0] // cfg.decimate >= cfg.span]
+            if not segs:
+                raise DataError(f"every nominal segment is shorter than one window ({cfg.window_s:g} s)")
+
+        # 2. reference
+        dec = [Decimator(channels=p, factor=cfg.decimate).update(s)[0] for s in segs]
+        if cfg.feature == "subspace":
+            ref = fit_subspace_reference(dec, rows=cfg.rows, rank=cfg.rank)
+            reference = {"kind": "subspace", **ref.to_json()}
+        else:
+            x = np.vstack(dec)
+            sc = x.std(axis=0)
+            reference = {"kind": "sv", "mean": x.mean(axis=0).tolist(),
+                         "scale": np.where(sc > 0, sc, 1.0).tolist()}
+
+        def make():
+            return _make_feature(cfg, p, reference)
+
+        per_seg = [extract(make, [s]) for s in segs]
+        feats = [f for f, _ in per_seg]
+        pools = np.vstack([pv for _, pv in per_seg])
+        X = np.vstack(feats)
+        n = X.shape[0]
+        run = max(1, int(np.ceil(cfg.span / cfg.hop)))
+        if n < 8:
+            raise DataError(f"the nominal data give only {n} windows of {cfg.window_s:g} s: need at least 8")
+        n_eff = n / run
+
+        # 3. cross-fitting: two contiguous folds with a gap of one window span
+        order = np.arange(n)
+        half = n // 2
+        folds = [order[:max(1, half - run // 2)], order[min(n - 1, half + (run + 1) // 2):]]
+        if len(folds[1]) < 4 or len(folds[0]) < 4:
+            folds = [order[:half], order[half:]]
+        d = X.shape[1]
+        directions = None
+        mu, C, lam = shrunk_covariance(X, n_eff)
+        P = np.linalg.inv(C)
+        # fault directions need the reference only (not μ, Σ)
+        nominal_pooled = make().from_pooled(pools.mean(axis=0))
+        if fault_recordings:
+            directions = labelled_directions(make, (X, pools), fault_recordings)
+        elif model is not None:
+            opts = dict(model_options or {})
+            directions = model_directions(make, model, rate_hz=cfg.rate_hz, **opts)
+        if directions is not None and directions.J.shape[0] != d:
+            raise ConfigError("fault directions do not match the feature dimension", field="--model")
+
+        held: dict[str, list[np.ndarray]] = {"omnibus": [], "glr": []}
+        for k in (0, 1):
+            fit, test = folds[k], folds[1 - k]
+            mu_k, C_k, _ = shrunk_covariance(X[fit], len(fit) / run)
+            P_k = np.linalg.inv(C_k)
+            E = X[test] - mu_k
+            # split held-out windows into their contiguous runs (segments)
+            held["omnibus"].append(np.einsum("ij,jk,ik->i", E, P_k, E))
+            if directions is not None:
+                PJ = P_k @ directions.J
+                info = np.einsum("dq,dq->q", directions.J, PJ)
+                a = E @ PJ
+                held["glr"].append((a * a / info).max(axis=1))
+        windows_per_hour = 3600.0 / cfg.hop_s
+        shares = {"omnibus": 0.25, "glr": 0.5, "cusum": 0.25} if directions is not None else \
+            {"omnibus": 0.5, "cusum": 0.5}
+        thresholds: dict[str, Any] = {"false_alarms_per_hour": float(false_alarms_per_hour),
+                                      "windows_per_hour": windows_per_hour,
+                                      "method": "cross-fitted: two contiguous folds, statistics of each fold "
+                                                "under the mean and covariance fitted on the other",
+                                      "tests": {}}
+        for name in ("omnibus", "glr"):
+            if name not in shares:
+                continue
+            info = calibrate_threshold(held[name], alarms_per_hour=shares[name] * false_alarms_per_hour,
+                                       windows_per_hour=windows_per_hour, run=run)
+            info["share"] = shares[name]
+            thresholds["tests"][name] = info
+        # CUSUM over the primary statistic, standardised by its held-out median and 90 % quantile
+        primary = "glr" if directions is not None else "omnibus"
+        pv = np.concatenate(held[primary])
+        center = float(np.median(pv))
+        spread = float(max(np.quantile(pv, 0.9) - center, 1e-12))
+        k = 1.0
+        cus = []
+        for seq in held[primary]:
+            s, out = 0.0, np.empty(len(seq))
+            for i, v in enumerate(seq):
+                s = max(0.0, s + (v - center) / spread - k)
+                out[i] = s
+            cus.append(out)
+        cinfo = calibrate_threshold(cus, alarms_per_hour=shares["cusum"] * false_alarms_per_hour,
+                                    windows_per_hour=windows_per_hour, run=run)
+        cinfo.update(share=shares["cusum"], source=primary, center=center, spread=spread, k=k)
+        cinfo["threshold"] = float(max(cinfo["threshold"], 3.0))
+        thresholds["tests"]["cusum"] = cinfo
+
+        diagnostics: dict[str, Any] = {}
+        if directions is not None:
+            h = thresholds["tests"]["glr"]["threshold"]
+            diagnostics["detectability"] = detectability(directions, P, h)
+            diagnostics["isolability"] = isolability(directions, P)
+        from svfdi_stream import __version__
+
+        stats = {"mean": mu.tolist(), "covariance": C.tolist(), "shrinkage": lam, "windows": int(n),
+                 "effective_windows": float(n_eff), "dimension": int(d), "pooled_nominal": nominal_pooled.tolist()}
+        provenance = {"sources": list(sources), "package_version": __version__,
+                      "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+                      "nominal_samples": int(sum(s.shape[0] for s in segs)), "command": command}
+        return cls(cfg, tuple(channels), reference, stats, thresholds, directions, diagnostics, provenance)
+
+    # ------------------------------------------------------------------ files
+    def to_json(self) -> dict[str, Any]:
+        return {"format": FORMAT, "version": VERSION, "config": self.config.to_json(),
+                "channels": list(self.channels), "reference": {k: _arr(v) for k, v in self.reference.items()},
+                "stats": self.stats, "thresholds": self.thresholds,
+                "directions": None if self.directions is None else self.directions.to_json(),
+                "diagnostics": self.diagnostics, "provenance": self.provenance}
+
+    def dumps(self) -> str:
+        if self._text is None:
+            self._text = json.dumps(self.to_json(), sort_keys=True, allow_nan=False)
+        return self._text
+
+    @property
+    def sha256(self) -> str:
+        """SHA-256 of the saved content (the bytes :meth:`save` writes)."""
+        return hashlib.sha256(self.dumps().encode()).hexdigest()
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(self.dumps())
+
+    @classmethod
+    def load(cls, path: str | Path) -> Signature:
+        file = str(path)
+        try:
+            text = Path(path).read_text()
+        except FileNotFoundError:
+            raise SignatureError("no such signature file", file=file) from None
+        except (OSError, UnicodeDecodeError) as err:
+            raise SignatureError(f"cannot read the signature ({err})", file=file) from None
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise SignatureError(f"not a signature (invalid JSON: {err.msg} at line {err.lineno})", file=file) from None
+        sig = cls.from_json(doc, file=file)
+        sig._text = text if text == sig.dumps() else None
+        return sig
+
+    @classmethod
+    def from_json(cls, doc: Any, *, file: str | None = None) -> Signature:
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+            raise SignatureError(f"not an svfdi signature (no \"format\": \"{FORMAT}\")", file=file, field="format")
+        v = doc.get("version")
+        if not isinstance(v, int):
+            raise SignatureError("signature version missing", file=file, field="version")
+        if v > VERSION:
+            raise SignatureError(f"signature version {v} is newer than this svfdi-stream reads ({VERSION}); "
+                                 "upgrade the package", file=file, field="version")
+        try:
+            cfg = Config.from_json(doc["config"])
+            dirs = None if doc.get("directions") is None else Directions.from_json(doc["directions"])
+            sig = cls(cfg, tuple(doc["channels"]), dict(doc["reference"]), dict(doc["stats"]),
+                      dict(doc["thresholds"]), dirs, dict(doc.get("diagnostics", {})),
+                      dict(doc.get("provenance", {})))
+            sig.make_feature()
+            d = len(sig.stats["mean"])
+            if np.asarray(sig.stats["covariance"]).shape != (d, d):
+                raise ValueError("covariance shape")
+        except (KeyError, TypeError, ValueError) as err:
+            if isinstance(err, SignatureError):
+                raise
+            raise SignatureError(f"damaged signature ({type(err).__name__}: {err})", file=file) from None
+        return sig
+
+    def describe(self) -> str:
+        lines = [self.config.describe(), "why: " + self.config.reason.replace("; ", "\n     ")]
+        t = self.thresholds["tests"]
+        lines.append(f"thresholds for {self.thresholds['false_alarms_per_hour']:.3g} false alarms/h: "
+                     + ", ".join(f"{k} {v['threshold']:.4g} ({v.get('tail', '')})" for k, v in t.items()))
+        if self.directions is not None:
+            det = self.diagnostics["detectability"]["per_parameter"]
+            bad = [k for k, v in det.items() if not v["reliably_detectable"]]
+            lines.append("fault directions: " + ", ".join(self.directions.parameters))
+            lines.append("not reliably detectable (one window, up to 20 %): " + (", ".join(bad) or "none"))
+            pairs = self.diagnostics["isolability"]["not_isolable"]
+            lines.append("cannot be told apart: " + (", ".join(f"{a}~{b}" for a, b, _ in pairs) or "none"))
+        return "\n".join(lines)
+
+
+def _make_feature(cfg: Config, p: int, reference: dict):
+    if cfg.feature == "subspace":
+        ref = SubspaceReference.from_json({k: v for k, v in reference.items() if k != "kind"})
+        return SubspaceFeature(channels=p, rows=cfg.rows, cols=cfg.cols, hop=cfg.hop, decimate=cfg.decimate,
+                               reference=ref)
+    return SingularValueFeature(channels=p, rows=cfg.rows, cols=cfg.cols, rank=cfg.rank, hop=cfg.hop,
+                                decimate=cfg.decimate, normalise=cfg.normalise,
+                                mean=np.asarray(reference["mean"], float), scale=np.asarray(reference["scale"], float))

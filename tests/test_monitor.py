@@ -1,0 +1,120 @@
+"""Monitor on seeded chain4 simulations: detection, isolation, no false alarms, streaming equals batch.
+
+Seeds: nominal training 101 (20 min), model directions seed 7 (10 min runs), fault runs 202, nominal test 303.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from svfdi_stream.monitor import Monitor
+from svfdi_stream.plants import get_plant
+from svfdi_stream.signature import Signature
+from svfdi_stream.simulate import Fault, simulate
+
+PLANT = get_plant("chain4")
+
+
+@pytest.fixture(scope="module")
+def signature() -> Signature:
+    nom = simulate(PLANT, duration_s=1200, seed=101)
+    return Signature.learn(nom.y, rate_hz=nom.rate_hz, channels=nom.channels, model=PLANT,
+                           model_options={"parameters": ["k1", "k2", "k3", "k4"], "duration_s": 600})
+
+
+@pytest.fixture(scope="module")
+def k2_run():
+    return simulate(PLANT, duration_s=600, seed=202, fault=Fault("k2", -0.05, 200.0, 0.0))
+
+
+def test_detects_and_isolates_a_5_percent_k2_drop(signature, k2_run):
+    mon = Monitor(signature)
+    up = mon.update(k2_run.y, k2_run.t_ns)
+    raised = [e for e in up.events if e.kind == "raised"]
+    assert raised, "the k2 drop was not detected"
+    first = raised[0]
+    delay_s = first.t_ns / 1e9 - 200.0
+    assert 0 < delay_s <= 120.0
+    assert first.onset_ns is not None and abs(first.onset_ns / 1e9 - 200.0) < 60.0
+    s = mon.summary(int(k2_run.t_ns[0]))
+    best = s["alarms"][0]["isolation"][0]
+    assert best["parameter"] == "k2"
+    assert -0.065 < best["drift"] < -0.035
+    assert s["alarms"][0]["isolation_at_raise"][0]["parameter"] == "k2"
+    assert up.windows.scores is not None and up.windows.scores.shape[1] == 4
+
+
+def test_nominal_run_raises_no_alarm(signature):
+    sim = simulate(PLANT, duration_s=1800, seed=303)
+    up = Monitor(signature).update(sim.y, sim.t_ns)
+    assert len(up.windows) > 100
+    assert up.events == []
+    assert not up.windows.alarm.any()
+
+
+@pytest.mark.parametrize("level", [2.0, 0.5])
+def test_excitation_level_change_raises_no_alarm(signature, level):
+    sim = simulate(PLANT, duration_s=900, seed=304, force_std=level)
+    up = Monitor(signature).update(sim.y, sim.t_ns)
+    assert up.events == []
+
+
+def test_streaming_equals_batch(signature, k2_run):
+    whole = Monitor(signature)
+    a = whole.update(k2_run.y, k2_run.t_ns)
+    rng = np.random.default_rng(5)
+    cuts = np.sort(rng.choice(len(k2_run.t_ns), size=40, replace=False))
+    parts = Monitor(signature)
+    edges = [0, *cuts.tolist(), len(k2_run.t_ns)]
+    ups = [parts.update(k2_run.y[i:j], k2_run.t_ns[i:j]) for i, j in zip(edges[:-1], edges[1:], strict=True)]
+    stat = np.concatenate([u.windows.statistic for u in ups])
+    t = np.concatenate([u.windows.t_ns for u in ups])
+    np.testing.assert_array_equal(t, a.windows.t_ns)
+    np.testing.assert_allclose(stat, a.windows.statistic, rtol=1e-9)
+    ev = [e for u in ups for e in u.events]
+    assert [(e.kind, e.t_ns, e.onset_ns) for e in ev] == [(e.kind, e.t_ns, e.onset_ns) for e in a.events]
+    _assert_close(parts.summary(0), whole.summary(0))
+
+
+def _assert_close(a, b, path="summary"):
+    """Recursive comparison: same structure and strings, floats to 1e-9 relative (pooling order differs)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and set(a) == set(b), path
+        for k in a:
+            _assert_close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, (list, tuple)):
+        assert isinstance(b, (list, tuple)) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_close(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) and not isinstance(b, bool):
+        assert b == pytest.approx(a, rel=1e-9, abs=1e-12), path
+    else:
+        assert a == b, path
+
+
+def test_reset_restarts_windows_and_keeps_the_alarm(signature, k2_run):
+    mon = Monitor(signature)
+    n = len(k2_run.t_ns)
+    mon.update(k2_run.y[: n * 3 // 4], k2_run.t_ns[: n * 3 // 4])
+    assert mon.alarm
+    before = mon.windows
+    mon.reset()
+    up = mon.update(k2_run.y[n * 3 // 4:], k2_run.t_ns[n * 3 // 4:])
+    span = signature.config.window_s
+    assert len(up.windows) == 0 or up.windows.t_ns[0] / 1e9 >= k2_run.t_ns[n * 3 // 4] / 1e9 + span - 1.0
+    assert mon.alarm and mon.windows >= before
+
+
+def test_summary_fields(signature, k2_run):
+    mon = Monitor(signature)
+    mon.update(k2_run.y, k2_run.t_ns)
+    mon.finish()
+    s = mon.summary(int(k2_run.t_ns[0]))
+    assert set(s) == {"windows", "first_alarm_s", "config", "alarms"}
+    a = s["alarms"][0]
+    assert set(a) == {"raised_s", "cleared_s", "onset_s", "statistic", "isolation_at_raise", "isolation"}
+    assert a["cleared_s"] is None  # still raised at the end
+    assert s["first_alarm_s"] == a["raised_s"]
+    assert {h["parameter"] for h in a["isolation"]} == {"k1", "k2", "k3", "k4"}
+    assert mon.rank == signature.config.rank and mon.channels == PLANT.channels
