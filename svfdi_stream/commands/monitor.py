@@ -38,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_common_monitor_arguments(parser)
     parser.add_argument("--follow", action="store_true",
                         help="SOURCE is being written: process chunks as they are flushed, until the logger "
-                        "finishes the file (or Ctrl-C / SIGTERM)")
+                        "finishes the file (or Ctrl-C / SIGTERM); a file not there yet is waited for")
     parser.add_argument("--json-lines", action="store_true",
                         help="print one JSON object per event as it happens, and a last {\"event\": \"summary\"}")
     parser.add_argument("--idle-timeout", type=float, metavar="S",
@@ -103,7 +103,8 @@ def _open_source(args: argparse.Namespace, on_idle: Any) -> Any:
     if args.follow:
         from svfdi_stream.io.live import follow
 
-        return follow(args.source, topic=args.topic, idle_timeout_s=args.idle_timeout, on_idle=on_idle)
+        return follow(args.source, topic=args.topic, idle_timeout_s=args.idle_timeout, on_idle=on_idle,
+                      wait=True)
     if args.idle_timeout is not None:
         raise ConfigError("--idle-timeout applies to stdin or --follow only", field="--idle-timeout")
     from svfdi_stream.io.source import Recording
@@ -137,15 +138,18 @@ def run(args: argparse.Namespace) -> int:
     error: SvfdiError | None = None
     warning: str | None = None
     interrupted = False
+    monitor = Monitor(signature)
     with rp.sigterm_as_interrupt():
         try:
             # waiting for the first data of a live source can take long: Ctrl-C/SIGTERM end it cleanly
             recording = _open_source(args, on_idle)
         except KeyboardInterrupt:
-            print("svfdi monitor: interrupted before any data arrived", file=sys.stderr)
-            return 130
+            return _report(args, {"recording": name, "samples": 0, **monitor.summary(0), "interrupted": True},
+                           None, None)
+        except LiveSourceError as err:  # a live input that ended (or went quiet) before its first samples
+            return _report(args, {"recording": name, "samples": 0, **monitor.summary(0), "error": str(err)},
+                           err, None)
         signature.check_channels(recording.channels, file=recording.path)
-        monitor = Monitor(signature)
         try:
             try:
                 sinks = _make_sinks(args, signature, monitor, recording)
@@ -177,6 +181,12 @@ def run(args: argparse.Namespace) -> int:
         summary["error"] = str(error)
     if interrupted:
         summary["interrupted"] = True
+    return _report(args, summary, error, warning)
+
+
+def _report(args: argparse.Namespace, summary: dict[str, Any], error: Any, warning: str | None) -> int:
+    """Print the summary (JSON line, JSON or text) and the one-line warning / error; the exit code."""
+    interrupted = bool(summary.get("interrupted"))
     if args.json_lines:
         print(json.dumps({"event": "summary", **summary}), flush=True)
     elif args.json:

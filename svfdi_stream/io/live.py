@@ -12,6 +12,7 @@ is waited for instead of being reported as damage.
 - :func:`follow` reads a file while a logger appends to it, polling every ``poll_s`` seconds when it has
   caught up. It ends at the end of the data section (the logger finished the file), or when the file at
   ``path`` is replaced by another one or truncated (a logger that restarted), or on Ctrl-C / SIGTERM.
+  With ``wait=True`` a file that does not exist yet is waited for.
 
 Either input also ends after ``idle_timeout_s`` seconds without new bytes, when set. An input that ends
 before the recording is finished (a stream cut in the middle, a logger stopped mid-record, an idle
@@ -165,13 +166,16 @@ class FollowInput(_BlockingInput):
     """A file that is still being written: reads to its current end, then polls for more."""
 
     def __init__(self, path: str | os.PathLike, *, idle_timeout_s: float | None = None, poll_s: float = DEFAULT_POLL_S,
-                 on_idle: Callable[[float], None] | None = None, notice_s: float = DEFAULT_NOTICE_S) -> None:
+                 on_idle: Callable[[float], None] | None = None, notice_s: float = DEFAULT_NOTICE_S,
+                 wait: bool = False) -> None:
         if poll_s <= 0:
             raise ValueError("poll_s must be positive")
         self._fd = -1
         self.path = os.fspath(path)
         super().__init__(self.path, idle_timeout_s, on_idle, notice_s)
         self.poll_s = poll_s
+        if wait:
+            self._wait_for_file()
         try:
             self._fd = os.open(self.path, os.O_RDONLY)
         except OSError as exc:
@@ -179,6 +183,17 @@ class FollowInput(_BlockingInput):
         st = os.fstat(self._fd)
         self._identity = (st.st_dev, st.st_ino)
         self._offset = 0
+
+    def _wait_for_file(self) -> None:
+        """Until a file exists at ``path`` (a logger about to start); the idle timeout and notices apply."""
+        while not os.path.exists(self.path):
+            left = self._idle_check()
+            if self.ended:
+                raise LiveSourceError(f"no file appeared in {self.idle_timeout_s:g} seconds", reason="idle",
+                                      file=self.path)
+            time.sleep(min(self.poll_s, max(left, 0.0)))
+        self._last_data = time.monotonic()
+        self._noticed = False
 
     def close(self) -> None:
         if self._fd >= 0:
@@ -320,10 +335,12 @@ def follow(
     idle_timeout_s: float | None = None,
     poll_s: float = DEFAULT_POLL_S,
     on_idle: Callable[[float], None] | None = None,
+    wait: bool = False,
 ) -> LiveRecording:
     """A recording that a logger is still writing, read as its chunks are flushed.
 
     ``on_idle(seconds)`` is called once per quiet spell of ten seconds (to tell a user it still waits).
+    With ``wait``, a file that does not exist yet is waited for (a logger started at the same time).
     """
-    return LiveRecording(FollowInput(path, idle_timeout_s=idle_timeout_s, poll_s=poll_s, on_idle=on_idle),
-                         topic=topic, field=field)
+    return LiveRecording(FollowInput(path, idle_timeout_s=idle_timeout_s, poll_s=poll_s, on_idle=on_idle,
+                                     wait=wait), topic=topic, field=field)
