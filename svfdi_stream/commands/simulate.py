@@ -12,7 +12,7 @@ ENCODINGS = ("batch", "ros2-jointstate", "ros2-array", "json")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plant", required=True, metavar="NAME|FILE",
                         help="preset (paper-uncoupled, paper-coupled, chain4) or a plant TOML file")
-    parser.add_argument("--fault", metavar="PARAM:+5%%@120s[:ramp=30s]",
+    parser.add_argument("--fault", metavar="PARAM:+5%@120s[:ramp=30s]",
                         help="a parameter drift: relative size, onset time, optional ramp duration")
     parser.add_argument("--duration", type=float, default=600.0, metavar="S", help="seconds (default 600)")
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="sample rate (default 100)")
