@@ -8,10 +8,11 @@ The choices (symbols as in :mod:`svfdi_stream.features`):
   lies below) should stay under 1/8 of the decimated rate, so Q = floor(rate / (8 f_max)), at least 1.
 - block rows L: the block span L·Q/rate at least 0.6 of the slowest period T_slow (the lowest spectral
   peak, or the correlation time for data without peaks), so that future and past (2L samples) cover
-  more than a period; bounded so that pL stays ≤ 96.
+  more than a period; bounded so that pL stays ≤ 96 and ≤ n / 12 (n decimated nominal samples).
 - window: about 20 slowest periods (60-120 s for a 0.3 Hz mode), but short enough that the nominal data
   holds at least 16 windows' worth (the statistics are fitted on half of it and calibrated on the other);
-  K = window - 2L + 1 (subspace) or window - L + 1 (sv), at least 4 pL.
+  K = window - 2L + 1 (subspace) or window - L + 1 (sv), at least pL (and pL is kept ≤ 1/12 of the
+  decimated nominal samples, so a few hundred samples still give enough windows).
 - hop: a sixth of the window (overlapping windows, accounted for in the calibration).
 - rank r: for the subspace, the largest gap among the leading canonical correlations of the nominal
   CVA-weighted Hankel; for the singular values, 2 per spectral peak (at most pL).
@@ -195,8 +196,13 @@ def auto_configure(segments: list[np.ndarray], *, rate_hz: float, feature: str =
 
     if rows is None:
         rows = int(np.ceil(0.6 * t_slow * rate_d))
-        rows = max(2, min(rows, 96 // p if p <= 48 else 2, int(longest_dec // 12) or 2))
-        why.append(f"rows {rows}: block span {rows / rate_d:.3g} s against the {slow_text}")
+        # pL ≤ 96, and pL ≤ n/12 so that short nominal data still gives a well-estimated CVA weighting
+        cap_rows = max(2, min(96 // p if p <= 48 else 2, int(n_dec // (12 * p)), int(longest_dec // 12)))
+        capped = rows > cap_rows
+        rows = max(2, min(rows, cap_rows))
+        why.append(f"rows {rows}: block span {rows / rate_d:.3g} s against the {slow_text}"
+                   + (f" (capped: pL ≤ 96 and pL ≤ 1/12 of the {int(n_dec)} decimated nominal samples)"
+                      if capped else ""))
     else:
         why.append(f"rows {rows}: given")
 
@@ -205,13 +211,20 @@ def auto_configure(segments: list[np.ndarray], *, rate_hz: float, feature: str =
         target = int(round(20.0 * t_slow * rate_d))
         target = max(target, base + 4 * p * rows)
         cap = int(min(n_dec / 16.0, longest_dec))
-        span = max(min(target, cap), base + 2 * p * rows, base + 8)
+        span = max(min(target, cap), base + p * rows, base + 8)  # K ≥ pL
         span = min(span, longest_dec)
         cols = span - base + 1
         if cols < 2:
             raise DataError(f"nominal data too short: {longest} samples give no window with {rows} block rows")
-        why.append(f"cols {cols}: window {span / rate_d:.3g} s (about 20 slowest periods, at most 1/16 of the "
-                   f"{n_total / rate_hz:.3g} s of nominal data)")
+        if span >= target:
+            rule = "about 20 slowest periods"
+        elif span > cap:
+            rule = f"K ≥ pL = {p * rows}, though that exceeds 1/16 of the nominal data"
+        elif span == cap:
+            rule = f"1/16 of the {n_total / rate_hz:.3g} s of nominal data, short of 20 slowest periods"
+        else:
+            rule = f"K ≥ pL = {p * rows}"
+        why.append(f"cols {cols}: window {span / rate_d:.3g} s ({rule})")
     else:
         why.append(f"cols {cols}: given")
     span = base + cols - 1

@@ -166,7 +166,7 @@ class Signature:
     def learn(cls, nominal: Sequence[np.ndarray] | np.ndarray, *, rate_hz: float, channels: Sequence[str],
               config: Config | None = None, feature: str = "auto", decimate: int | None = None,
               rows: int | None = None, cols: int | None = None, rank: int | None = None, hop: int | None = None,
-              false_alarms_per_hour: float = DEFAULT_FALSE_ALARMS_PER_HOUR, model=None,
+              normalise: str = "energy", false_alarms_per_hour: float = DEFAULT_FALSE_ALARMS_PER_HOUR, model=None,
               model_options: dict | None = None, fault_recordings: Sequence[tuple[str, float, np.ndarray, str]] = (),
               sources: Sequence[dict] = (), command: str = "") -> Signature:
         """Learn a signature from nominal segments.
@@ -194,7 +194,7 @@ class Signature:
             raise ConfigError("false alarms per hour must be positive", field="--false-alarms-per-hour")
         if config is None:
             config = auto_configure(segs, rate_hz=rate_hz, feature=feature, decimate=decimate, rows=rows,
-                                    cols=cols, rank=rank, hop=hop)
+                                    cols=cols, rank=rank, hop=hop, normalise=normalise)
         cfg = config
         if any(s.shape[0] // cfg.decimate < cfg.span for s in segs):
             segs = [s for s in segs if s.shape[0] // cfg.decimate >= cfg.span]

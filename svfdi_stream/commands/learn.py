@@ -1,15 +1,178 @@
-"""`svfdi learn` (not built yet)."""
+"""``svfdi learn``: a nominal signature from one or more recordings.
+
+Every nominal recording is read on one topic and split at its gaps (and at non-finite samples) into
+gap-free segments; windows never span two segments. All recordings must have the same channels, in the
+same order, and the same sample rate. Without options the configuration (feature, decimation, block rows,
+window, rank, hop) is chosen from the data and printed with the reasons; each option overrides one choice.
+
+Fault directions for isolation come from a model (``--model NAME|FILE``: finite differences on the
+simulated plant) or, model-free, from labelled recordings of known drifts
+(``--fault-recording k3=-5%:rec.mcap``, repeatable; a parameter may have several).
+"""
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import re
+import sys
+from typing import Any
 
-from svfdi_stream.errors import ConfigError
+_FAULT_REC = re.compile(r"^(?P<param>[A-Za-z_]\w*)=(?P<drift>[+-]?(?:\d+(?:\.\d*)?|\.\d+))(?P<pct>%?):(?P<path>.+)$")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument("nominal", nargs="+", metavar="NOMINAL.mcap", help="nominal recordings")
+    parser.add_argument("-o", "--output", required=True, metavar="SIG.json", help="signature file to write")
+    parser.add_argument("--topic", metavar="T", help="input topic (found automatically when only one fits)")
+    parser.add_argument("--field", metavar="F", help="which field holds the samples (see svfdi replay)")
+    parser.add_argument("--feature", choices=("auto", "sv", "subspace"), default="auto",
+                        help="sv: the paper's normalised singular values (impulse data); subspace: principal "
+                             "angles to the nominal subspace (ambient data); auto: chosen from the data")
+    parser.add_argument("--normalise", choices=("energy", "sigma1", "raw"), default="energy",
+                        help="singular-value normalisation of the sv feature (raw: none)")
+    parser.add_argument("--decimate", type=int, metavar="Q", help="decimation factor (anti-alias filtered)")
+    parser.add_argument("--rows", type=int, metavar="L", help="block rows")
+    parser.add_argument("--cols", type=int, metavar="K", help="Hankel columns")
+    parser.add_argument("--rank", type=int, metavar="R", help="rank (singular values / subspace dimension)")
+    parser.add_argument("--hop", type=int, metavar="H", help="decimated samples between windows")
+    parser.add_argument("--false-alarms-per-hour", type=float, metavar="F", default=None,
+                        help="target false-alarm rate of the calibrated thresholds (default 1 per 24 h)")
+    parser.add_argument("--model", metavar="NAME|FILE", help="plant model for fault directions (finite differences)")
+    parser.add_argument("--parameters", metavar="P1,P2,...",
+                        help="with --model: the parameters to learn directions for (default: all)")
+    parser.add_argument("--model-duration", type=float, metavar="S", default=1800.0,
+                        help="with --model: seconds simulated per finite-difference run (default 1800)")
+    parser.add_argument("--model-snr-db", type=float, metavar="DB", default=40.0,
+                        help="with --model: measurement SNR of the model runs (default 40)")
+    parser.add_argument("--fault-recording", action="append", default=[], metavar="PARAM=DRIFT:REC.mcap",
+                        help="labelled recording of a known drift (e.g. k3=-5%%:rec.mcap), repeatable")
+
+
+def parse_fault_recording(text: str) -> tuple[str, float, str]:
+    """``k3=-5%:rec.mcap`` → ("k3", -0.05, "rec.mcap"); a drift without % is a fraction."""
+    from svfdi_stream.errors import ConfigError
+
+    m = _FAULT_REC.match(text.strip())
+    if not m:
+        raise ConfigError(f"cannot read {text!r}: expected PARAM=DRIFT:REC.mcap, e.g. k3=-5%:rec.mcap",
+                          field="--fault-recording")
+    drift = float(m["drift"]) / (100.0 if m["pct"] else 1.0)
+    if drift == 0 or drift <= -1.0:
+        raise ConfigError(f"drift {drift:+.0%} of {m['param']} cannot be learned from", field="--fault-recording")
+    return m["param"], drift, m["path"]
+
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def read_segments(path: str, *, topic: str | None, field: str | None,
+                  channels: tuple[str, ...] | None) -> tuple[Any, list, dict[str, Any]]:
+    """The recording, its gap-free finite segments and a provenance entry."""
+    import numpy as np
+
+    from svfdi_stream.errors import SignatureError
+    from svfdi_stream.io.source import Recording, SampleBlock
+
+    rec = Recording(path, topic=topic, field=field)
+    if channels is not None and tuple(rec.channels) != channels:
+        raise SignatureError(f"channels {', '.join(rec.channels)} differ from the first recording's "
+                             f"{', '.join(channels)}", file=path, field="channels")
+    segments: list[list[np.ndarray]] = [[]]
+    for item in rec.blocks():
+        if isinstance(item, SampleBlock):
+            y = item.y
+            bad = ~np.all(np.isfinite(y), axis=1)
+            if bad.any():  # non-finite samples split the segment
+                edges = np.flatnonzero(np.diff(np.concatenate([[True], bad, [True]]).astype(int)))
+                runs = list(zip(edges[::2], edges[1::2], strict=True))
+                for j, (a, b) in enumerate(runs):
+                    if j > 0 or bad[0]:
+                        segments.append([])
+                    segments[-1].append(y[a:b])
+                if bad[-1]:
+                    segments.append([])
+            else:
+                segments[-1].append(y)
+        elif item.kind == "gap":
+            segments.append([])
+    segs = [np.concatenate(s) for s in segments if s and sum(len(b) for b in s) > 0]
+    entry = {"file": path, "sha256": _sha256(path), "topic": rec.topic, "channels": list(rec.channels),
+             "samples": int(sum(len(s) for s in segs)), "segments": len(segs)}
+    return rec, segs, entry
 
 
 def run(args: argparse.Namespace) -> int:
-    raise ConfigError("svfdi learn is not available yet")
+    from svfdi_stream.errors import ConfigError, DataError, SignatureError
+    from svfdi_stream.signature import DEFAULT_FALSE_ALARMS_PER_HOUR, Signature
+
+    for name in ("decimate", "rows", "cols", "rank", "hop"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            raise ConfigError(f"--{name} must be a positive integer, got {v}", field=f"--{name}")
+    far = DEFAULT_FALSE_ALARMS_PER_HOUR if args.false_alarms_per_hour is None else args.false_alarms_per_hour
+    if not far > 0:
+        raise ConfigError(f"--false-alarms-per-hour must be positive, got {far}", field="--false-alarms-per-hour")
+    if args.model and args.fault_recording:
+        raise ConfigError("give fault directions from --model or from --fault-recording, not both", field="--model")
+    labelled = [parse_fault_recording(t) for t in args.fault_recording]
+
+    channels: tuple[str, ...] | None = None
+    period_ns = None
+    nominal, sources = [], []
+    for path in args.nominal:
+        rec, segs, entry = read_segments(path, topic=args.topic, field=args.field, channels=channels)
+        if channels is None:
+            channels, period_ns = tuple(rec.channels), rec.period_ns
+        elif rec.period_ns and period_ns and abs(rec.period_ns - period_ns) > 1e-3 * period_ns:
+            raise SignatureError(f"sample period {rec.period_ns} ns differs from the first recording's "
+                                 f"{period_ns} ns", file=path, field="period")
+        if not segs:
+            raise DataError("no samples on the topic", file=path, topic=rec.topic)
+        nominal += segs
+        sources.append(entry)
+    assert channels is not None
+    if not period_ns:
+        raise DataError("cannot tell the sample rate (a single sample?)", file=args.nominal[0])
+    rate_hz = 1e9 / period_ns
+
+    fault_recordings = []
+    for param, drift, path in labelled:
+        rec, segs, entry = read_segments(path, topic=args.topic, field=args.field, channels=channels)
+        if not segs:
+            raise DataError("no samples on the topic", file=path, topic=rec.topic)
+        longest = max(segs, key=len)
+        fault_recordings.append((param, drift, longest, path))
+        sources.append({**entry, "role": f"labelled {param} {drift:+.1%}"})
+
+    model, model_options = None, {}
+    if args.model:
+        from svfdi_stream.plants import get_plant
+
+        model = get_plant(args.model)
+        if tuple(model.channels) != channels:
+            raise ConfigError(f"the model's outputs {', '.join(model.channels)} differ from the recordings' "
+                              f"channels {', '.join(channels)}", field="--model")
+        params = model.parameters if not args.parameters else tuple(p.strip() for p in args.parameters.split(",")
+                                                                     if p.strip())
+        model_options = {"parameters": list(params), "duration_s": float(args.model_duration),
+                         "snr_db": float(args.model_snr_db)}
+    elif args.parameters:
+        raise ConfigError("--parameters needs --model", field="--parameters")
+
+    command = "svfdi learn " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["learn"] else ""
+    sig = Signature.learn(nominal, rate_hz=rate_hz, channels=channels, feature=args.feature,
+                          decimate=args.decimate, rows=args.rows, cols=args.cols, rank=args.rank, hop=args.hop,
+                          normalise=args.normalise, false_alarms_per_hour=far, model=model,
+                          model_options=model_options, fault_recordings=fault_recordings, sources=sources,
+                          command=command)
+    sig.save(args.output)
+    print(f"signature {args.output}: {len(nominal)} nominal segments, {sig.stats['windows']} windows "
+          f"({sig.stats['effective_windows']:.0f} effective), channels {', '.join(channels)} at {rate_hz:g} Hz")
+    print(sig.describe())
+    return 0
