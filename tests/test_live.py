@@ -271,6 +271,22 @@ def test_follow_missing_file_is_one_line_error(tmp_path):
     assert "\n" not in str(info.value)
 
 
+def test_follow_waits_for_the_file_to_appear(tmp_path):
+    out = tmp_path / "later.mcap"
+    with pytest.raises(LiveSourceError, match="no file appeared in 0.3 seconds") as info:
+        follow(out, wait=True, idle_timeout_s=0.3, poll_s=0.01)
+    assert info.value.reason == "idle"
+    npz = sample_data(tmp_path, n=300)
+    timer = threading.Timer(0.3, lambda: start_logger(tmp_path, out, npz=npz, sleep_s=0.0).wait())
+    timer.start()
+    try:
+        t, _, _, error = collect(follow(out, wait=True, idle_timeout_s=20, poll_s=0.01).blocks())
+    finally:
+        timer.join()
+    assert error is None
+    np.testing.assert_array_equal(t, expected(npz)[0])
+
+
 # ------------------------------------------------------------------------------------------------------
 # a stream on a pipe
 
