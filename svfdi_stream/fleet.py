@@ -20,11 +20,14 @@ Faults, one file at a time:
 Output MCAPs are written under a temporary name and renamed into place when finished, so ``outdir`` holds
 only complete files, also after a killed worker or Ctrl-C.
 
-The signature is loaded once, here in the client, and shipped with each task: it is read and validated
-once (a bad signature is one error before any cluster starts, not one per file), every worker uses the
-same version of it even if the file changes during the run, workers need no access to the signature file,
-and a task carries its own copy, so no worker's death can lose it (data scattered to workers dies with
-them). It is a few kB of arrays, nothing beside seconds of replay per file.
+The signature is loaded once, here in the client, and submitted once as a task of its own that every
+replay task depends on: it is read and validated once (a bad signature is one error before any cluster
+starts, not one per file), every worker uses the same version of it even if the file changes during the
+run, and workers need no access to the signature file. A signature is up to a megabyte (the default
+subspace feature carries its CVA weights and covariance): shipped inside every task it cost 20-130 ms per
+file on a 2-core machine, as a shared dependency each worker fetches it once. Because it is a task and not
+scattered data, the scheduler holds its spec and computes it again if the worker holding it dies, so no
+worker's death can lose it.
 """
 
 from __future__ import annotations
@@ -135,6 +138,11 @@ def _replay_task(path: str, signature: Any, output: str | None, topic: str | Non
             os.remove(partial)
 
 
+def _signature_task(signature: Any) -> Any:
+    """The signature as a task result: shared by every replay task, recomputed if its holder dies."""
+    return signature
+
+
 def _load_signature(signature: Any) -> Any:
     if isinstance(signature, str | os.PathLike):
         from svfdi_stream.signature import Signature
@@ -221,7 +229,7 @@ def replay_many(
     Parameters
     ----------
     paths : recordings, as the workers see them (on an existing cluster: on a filesystem they share)
-    signature_path : signature JSON path (or a loaded Signature); loaded once here and shipped to workers
+    signature_path : signature JSON path (or a loaded Signature); loaded once here, shipped once to each worker
     scheduler : address of an existing Dask scheduler (``tcp://host:8786``); default a new local cluster
     workers : worker processes of the local cluster (default 2)
     outdir : folder for the output MCAPs (see :func:`output_names`); none written when not given
@@ -257,8 +265,10 @@ def replay_many(
     with connect(scheduler, workers) as client:
         run_id = uuid.uuid4().hex[:8]
         priority = _priorities(paths)
+        shared = client.submit(_signature_task, signature, key=f"svfdi-signature-{run_id}", pure=False,
+                               retries=retries, priority=len(paths))
         futures = [
-            client.submit(_replay_task, p, signature, out, topic, replay, key=f"svfdi-replay-{run_id}-{i}",
+            client.submit(_replay_task, p, shared, out, topic, replay, key=f"svfdi-replay-{run_id}-{i}",
                           retries=retries, priority=priority[i], pure=False)
             for i, (p, out) in enumerate(zip(paths, outputs, strict=True))
         ]

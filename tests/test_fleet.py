@@ -142,6 +142,9 @@ def test_killed_worker_file_is_replayed_again(scheduler, tmp_path):
 
 def test_ctrl_c_shuts_down_and_keeps_finished(tmp_path):
     paths = _specs(tmp_path / "recs", [0.2, 0.2, 20.0, 20.0])
+    for p in paths[:2]:  # larger files start first: make the short replays the larger ones
+        with open(p, "a") as f:
+            f.write(" " * 100)
     finished: list[dict] = []
 
     def on_result(entry):
@@ -168,3 +171,50 @@ def test_bad_options():
         fleet.replay_many(["a.mcap"], {"sig": 1}, workers=0)
     with pytest.raises(ConfigError, match="--workers"):
         fleet.replay_many(["a.mcap"], {"sig": 1}, scheduler="tcp://127.0.0.1:1", workers=2)
+
+
+def test_signature_recomputed_when_every_worker_dies(client, scheduler, tmp_path):
+    marker_dir = tmp_path / "markers"
+    marker_dir.mkdir()
+    paths = _specs(tmp_path / "recs", [2.0, 2.0, 0.2, 0.2])
+    killed: list[int] = []
+
+    def kill_all_workers_once():  # both workers hold the signature by then: its only copies are lost
+        deadline = time.monotonic() + 30
+        while not killed and time.monotonic() < deadline:
+            pids = _markers(marker_dir, "rec0.mcap") + _markers(marker_dir, "rec1.mcap")
+            if len(set(pids)) == 2:
+                time.sleep(0.3)
+                for pid in set(pids):
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+            time.sleep(0.02)
+
+    threading.Thread(target=kill_all_workers_once, daemon=True).start()
+    replay = functools.partial(fake_replay, marker_dir=str(marker_dir))
+    report = fleet.replay_many(paths, {"sig": 1}, scheduler=scheduler, replay=replay)
+    assert len(killed) == 2, "rec0 and rec1 never ran side by side"
+    assert report["recordings"] == [fake_replay(p, None).summary for p in paths]
+    assert not [k for k in client.who_has() if str(k).startswith("svfdi-signature-")]  # released after the run
+
+
+def test_real_replays_equal_sequential_replay(scheduler, tmp_path):
+    from svfdi_stream.io.writer import write_recording
+    from svfdi_stream.plants import get_plant
+    from svfdi_stream.replay import replay_file
+    from svfdi_stream.signature import Signature
+    from svfdi_stream.simulate import Fault, simulate
+
+    plant = get_plant("chain4")
+    nominal = simulate(plant, duration_s=300, seed=100)
+    signature = Signature.learn(nominal.y, rate_hz=nominal.rate_hz, channels=nominal.channels)
+    signature.save(tmp_path / "sig.json")
+    paths = []
+    for i in range(3):
+        sim = simulate(plant, duration_s=90, seed=i, fault=Fault("k2", -0.2, 45) if i == 1 else None)
+        paths.append(str(tmp_path / f"unit{i}.mcap"))
+        write_recording(paths[-1], sim.t_ns, sim.y, sim.channels)
+    report = fleet.replay_many(paths, str(tmp_path / "sig.json"), scheduler=scheduler)
+    expected = [replay_file(p, signature).summary for p in paths]
+    assert json.dumps(report, sort_keys=True) == json.dumps({"recordings": expected}, sort_keys=True)
+    assert all(e["windows"] > 0 for e in expected)
