@@ -15,9 +15,10 @@ slides, G changes by a aᵀ - b bᵀ (a the newest column of H, b the one that l
     Z += a (Qᵀa)ᵀ - b (Qᵀb)ᵀ,   A += (Qᵀa)(Qᵀa)ᵀ - (Qᵀb)(Qᵀb)ᵀ,   S updated alike,
 
 all O(n m) per sample. At each window the Ritz pairs (θ_i, V) of A give σ_i ≈ √θ_i, and a residual
-certificate (see ``_certify``) bounds |σ_i - √θ_i|; when it is too loose the subspace is improved by
-orthogonal iteration (Q ← orth(Z), Z ← G Q: the only O(n² m) step) until it passes, and if it still does
-not pass the window falls back to the exact SVD of H (LAPACK), which also restarts Q.
+certificate (see ``_certify``) bounds |σ_i - √θ_i|; when it is too loose the subspace is improved by a
+block Rayleigh-Ritz step on [Ritz vectors, their residuals] (``_expand_step``: one product G W, the only
+O(n² m) work; plain orthogonal iteration where that step cannot be formed) until it passes, and if it still
+does not pass the window falls back to the exact SVD of H (LAPACK), which also restarts Q.
 
 State vectors (int ``ist``, float ``fst``) are indexed by the constants below.
 """
@@ -130,6 +131,52 @@ def _ritz(A, theta, V):
 
 
 @njit(**JIT)
+def _expand_step(G, Q, Z, A, S, theta, V):
+    """One block Rayleigh-Ritz step on span[U, W], U = Q V the Ritz vectors, W = orth(residuals G U - U Θ).
+
+    GU = Z V is already known, so the only O(n² m) work is G W; the m best Ritz vectors of the 2m-space
+    become the new Q (with Z = G Q, A = Qᵀ Z and S = Zᵀ Z recomputed from them). This is one step of block
+    Lanczos restarted at m vectors: far faster convergence than orthogonal iteration for the same product.
+    W is orthogonalised against U twice around each QR; returns False (state untouched) when W is still
+    not orthogonal to U to round-off, so that the caller uses plain orthogonal iteration instead.
+    """
+    n, m = Q.shape
+    U = np.dot(Q, V)
+    GU = np.dot(Z, V)
+    R = GU.copy()
+    for j in range(m):
+        for i in range(n):
+            R[i, j] -= theta[j] * U[i, j]
+    R -= np.dot(U, np.dot(U.T, R))
+    R -= np.dot(U, np.dot(U.T, R))
+    W, _r = np.linalg.qr(R)
+    W -= np.dot(U, np.dot(U.T, W))
+    W, _r = np.linalg.qr(W)
+    W = np.ascontiguousarray(W)
+    if np.max(np.abs(np.dot(U.T, W))) > 1e3 * EPS:
+        return False
+    GW = np.dot(G, W)
+    T = np.empty((2 * m, 2 * m))
+    T[:m, :m] = np.dot(U.T, GU)
+    C = np.dot(GU.T, W)
+    T[:m, m:] = C
+    T[m:, :m] = C.T
+    T[m:, m:] = np.dot(W.T, GW)
+    ev, Y = np.linalg.eigh(0.5 * (T + T.T))
+    Yt = np.empty((2 * m, m))
+    for k in range(m):
+        Yt[:, k] = Y[:, 2 * m - 1 - k]
+    Y1 = np.ascontiguousarray(Yt[:m])
+    Y2 = np.ascontiguousarray(Yt[m:])
+    Q[:, :] = np.dot(U, Y1) + np.dot(W, Y2)
+    Z[:, :] = np.dot(GU, Y1) + np.dot(GW, Y2)
+    A[:, :] = np.dot(Q.T, Z)
+    A[:, :] = 0.5 * (A + A.T)
+    S[:, :] = np.dot(Z.T, Z)
+    return True
+
+
+@njit(**JIT)
 def _certify(theta, V, S, r, tr_g, fro2, mass_g, mass_z, n, tol):
     """Largest certified error bound of σ_1..σ_r, relative to σ_1, and the share due to round-off.
 
@@ -149,9 +196,11 @@ def _certify(theta, V, S, r, tr_g, fro2, mass_g, mass_z, n, tol):
     rho_r2 = 0.0
     rho_g2 = 0.0
     rho_lo2 = 0.0
+    SV = np.dot(S, V)
     for i in range(m):
-        vi = V[:, i]
-        q = np.dot(vi, np.dot(S, vi)) - theta[i] * theta[i]
+        q = -theta[i] * theta[i]
+        for k in range(m):
+            q += V[k, i] * SV[k, i]
         rho_lo2 += max(q - floor_s, 0.0)
         q = max(q, 0.0) + floor_s
         if i < r:
@@ -328,6 +377,7 @@ def update_kernel(
         # ---- a window ends here: certified Ritz values, improved or replaced when the bound fails ----
         tr_g, fro2 = _gram_stats(hist, nrm, s, p, L)
         done = False
+        have_g = False  # G assembled for this window
         if ist[I_HAVE_Q] == 1:
             for it in range(max_iter + 1):
                 _ritz(A, theta, V)
@@ -337,7 +387,9 @@ def update_kernel(
                     break
                 if it == max_iter:
                     break
-                _assemble_gram(hist, s, p, L, G)
+                if not have_g:
+                    _assemble_gram(hist, s, p, L, G)
+                    have_g = True
                 if err_round > 0.25 * tol:  # round-off of the sliding sums dominates: rebuild them
                     _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm)
                     ist[I_REBUILDS] += 1
@@ -345,12 +397,17 @@ def update_kernel(
                     fst[F_MASS_G] = 0.0
                     tr_g, fro2 = _gram_stats(hist, nrm, s, p, L)
                     _assemble_gram(hist, s, p, L, G)
-                else:  # orthogonal iteration on the Ritz basis: Q ← orth(Z V)
+                    _refresh_products(G, Q, Z, A, S)
+                    fst[F_MASS_Z] = 0.0
+                elif n >= 2 * m and _expand_step(G, Q, Z, A, S, theta, V):
+                    # Z = G Q still carries the round-off of its sliding updates: F_MASS_Z stays
+                    ist[I_ITERS] += 1
+                else:  # orthogonal iteration on the Ritz basis: Q ← orth(Z V), Z ← G Q
                     q, _r = np.linalg.qr(np.dot(Z, V))
                     Q[:, :] = q
                     ist[I_ITERS] += 1
-                _refresh_products(G, Q, Z, A, S)
-                fst[F_MASS_Z] = 0.0
+                    _refresh_products(G, Q, Z, A, S)
+                    fst[F_MASS_Z] = 0.0
         if done:
             for i in range(r):
                 sig[i] = np.sqrt(max(theta[i], 0.0))

@@ -14,10 +14,10 @@ Methods. ``method="exact"`` rebuilds H and calls LAPACK (``numpy.linalg.svd``) p
 ``method="fast"`` (default) runs one numba kernel per ``update`` call (see
 :mod:`svfdi_stream._engine_kernels`): sliding lag products of the Gram G = H Hᵀ, a warm-started subspace
 of r + g directions kept consistent with G at O(pL (r + g)) per sample, Ritz values per window with a
-residual certificate of their error, orthogonal iteration when the certificate is too loose, an exact
-rebuild of the lag products every ``refresh`` samples, and the exact SVD of the window as a per-window
-fallback. Every emitted value is certified to |σ̂_i - σ_i| <= ``tol`` · σ_1 (default 1e-7) or computed
-exactly.
+residual certificate of their error, block Rayleigh-Ritz steps on the Ritz vectors and their residuals when
+the certificate is too loose, an exact rebuild of the lag products every ``refresh`` samples, and the exact
+SVD of the window as a per-window fallback. Every emitted value is certified to |σ̂_i - σ_i| <= ``tol`` · σ_1
+(default 1e-7) or computed exactly.
 
 Non-finite input: every window containing a NaN or inf sample is a row of NaN; the engine rebuilds its
 state from the data once the bad samples have left the window, so later windows are exact again.
@@ -44,7 +44,7 @@ class EngineState:
     samples : samples consumed
     windows : windows emitted (NaN windows included)
     refreshes : exact rebuilds of the sliding Gram (periodic, at start and after gaps or bad samples)
-    iterations : subspace iterations (each one O((pL)² (r + g)) product with G)
+    iterations : subspace improvement steps (each one O((pL)² (r + g)) product with G)
     fallbacks : windows computed by the exact SVD because the certificate did not pass
     resets : calls of :meth:`WindowSVD.reset`
     """
