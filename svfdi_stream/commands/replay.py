@@ -40,7 +40,7 @@ def format_summary(summary: dict[str, Any]) -> str:
         cleared = "still raised at the end" if alarm["cleared_s"] is None else f"cleared at {alarm['cleared_s']:.1f} s"
         onset = "" if alarm.get("onset_s") is None else f" (onset ~{alarm['onset_s']:.1f} s)"
         lines.append(f"  alarm raised at {alarm['raised_s']:.1f} s{onset}, {cleared}; statistic "
-                     f"{alarm['statistic']:.3g}")
+                     f"{alarm['statistic']:.3g} x threshold")
         ranking = alarm.get("isolation") or []
         for h in ranking[:3]:
             lines.append(f"    {h['parameter']:>6s}  drift {h['drift']:+.1%}  score {h['score']:.3g}")
