@@ -9,6 +9,8 @@ parameter. With the whitened deviation e = Σ^(-1/2)(x - μ) and directions J̃ 
   g_j = (J̃_jᵀ e)² / ‖J̃_j‖², maximised over j; the drift estimate is J̃_jᵀ e / ‖J̃_j‖².
 - :class:`Cusum`: S_t = max(0, S_(t-1) + u_t - k) over windows of a standardised statistic u_t, for slow
   drifts; its last reset is the onset estimate.
+- :class:`DirectionalCusum`: a two-sided CUSUM per fault direction on the standardised projections
+  z_j = J̃_jᵀ e / ‖J̃_j‖; accumulates a small persistent drift along a known direction.
 
 Every statistic has ``update(x) -> (n,)`` on a batch of windows (rows). Thresholding is a wrapper around
 any of them (:class:`Thresholded`), and :class:`AlarmState` turns the exceed/not-exceed sequence into
@@ -23,7 +25,7 @@ import numpy as np
 
 from svfdi_stream.errors import ConfigError
 
-__all__ = ["Omnibus", "DirectionalGLR", "Cusum", "Thresholded", "AlarmState", "Transition"]
+__all__ = ["Omnibus", "DirectionalGLR", "Cusum", "DirectionalCusum", "Thresholded", "AlarmState", "Transition"]
 
 
 def _rows(x: np.ndarray, d: int) -> np.ndarray:
@@ -108,6 +110,10 @@ class Cusum:
             self.count += 1
         return out
 
+    def update_values(self, s: np.ndarray) -> np.ndarray:
+        """The CUSUM over values of the source statistic already computed, (n,) → (n,)."""
+        return np.array([self.step(float(v)) for v in np.asarray(s, float).ravel()])
+
     def step(self, s: float) -> float:
         """One window of the source statistic already computed."""
         self.value = max(0.0, self.value + (s - self.center) / self.spread - self.k)
@@ -115,6 +121,42 @@ class Cusum:
             self.last_reset = self.count
         self.count += 1
         return self.value
+
+
+class DirectionalCusum:
+    """Two-sided CUSUM per fault direction on the standardised projections u_j = z_j / s_j.
+
+    S⁺_j ← max(0, S⁺_j + u_j - k), S⁻_j ← max(0, S⁻_j - u_j - k); the statistic is the largest of all
+    2q sums. z_j = J_jᵀ P (x - μ) / sqrt(J_jᵀ P J_j) (see :meth:`DirectionalGLR.standardised`) and s_j its
+    held-out nominal spread. A persistent drift along J_j of any sign accumulates window after window,
+    which a single window's GLR cannot do; ``reset_window`` keeps, per sum, the last window at which it
+    was zero, and ``argmax`` which sum is largest (its last zero is the onset estimate).
+    """
+
+    def __init__(self, *, scale: np.ndarray, k: float = 1.0) -> None:
+        self.scale = np.asarray(scale, float)
+        if self.scale.ndim != 1 or np.any(~(self.scale > 0)):
+            raise ConfigError("CUSUM scales must be positive", field="scale")
+        self.k = float(k)
+        q = self.scale.shape[0]
+        self.value = np.zeros(2 * q)
+        self.count = 0
+        self.reset_window = np.full(2 * q, -1, np.int64)
+        self.argmax = 0
+
+    def step(self, z: np.ndarray) -> float:
+        """One window's standardised projections z (q,); returns max over directions and signs."""
+        u = np.asarray(z, float) / self.scale
+        self.value = np.maximum(0.0, self.value + np.concatenate([u, -u]) - self.k)
+        self.reset_window[self.value == 0.0] = self.count
+        self.count += 1
+        self.argmax = int(np.argmax(self.value))
+        return float(self.value[self.argmax])
+
+    def update(self, z: np.ndarray) -> np.ndarray:
+        """A batch (n, q) of standardised projections; returns (n,)."""
+        zz = np.asarray(z, float)
+        return np.array([self.step(row) for row in zz.reshape(-1, self.scale.shape[0])])
 
 
 class Thresholded:

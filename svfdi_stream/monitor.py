@@ -1,11 +1,12 @@
 """The streaming monitor: features → calibrated tests → alarm state → isolation, per window.
 
 Per window the monitor computes the feature (see :mod:`svfdi_stream.features`), the omnibus T², the
-directional GLR (when the signature has fault directions) and a CUSUM over the primary statistic (the GLR,
-else T²). Each test is thresholded at its own calibrated threshold; the window's ``statistic`` is the
-largest ratio statistic / threshold over the tests, so ``threshold`` is 1. The alarm state machine raises
-after ``raise_windows`` consecutive windows at or above 1 and clears after ``clear_windows`` consecutive
-windows below ``clear_ratio``. The onset estimate is the end of the last window at which the CUSUM was at
+directional GLR (when the signature has fault directions) and a CUSUM: two-sided per fault direction on the
+standardised projections when there are directions, else over T². Each test is thresholded at its own
+calibrated threshold; the window's ``statistic`` is the largest ratio statistic / threshold over the
+tests, so ``threshold`` is 1. The alarm state machine raises after ``raise_windows`` consecutive windows at
+or above 1 and clears after ``clear_windows`` consecutive windows below ``clear_ratio``. The onset estimate
+is the end of the last window at which the CUSUM (for the directional one: the sum that is largest) was at
 zero before the raise. The isolation ranks the parameters on the feature pooled over every window that
 starts at or after the onset (all windows since the onset when none does yet), at the raise and again at
 every window while the alarm is raised.
@@ -22,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from svfdi_stream.comparator import AlarmState, Cusum, DirectionalGLR, Omnibus
+from svfdi_stream.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus
 from svfdi_stream.errors import DataError
 from svfdi_stream.isolation import rank_parameters
 from svfdi_stream.results import AlarmEvent, Hypothesis, WindowBatch
@@ -81,8 +82,13 @@ class Monitor:
             self._glr = DirectionalGLR(mean=mean, precision=P, directions=self._dirs.J)
             self._h_glr = float(tests["glr"]["threshold"])
         c = tests["cusum"]
-        self._cusum = Cusum(source=None, center=c["center"], spread=c["spread"], k=c["k"])
+        self._dcusum = None
+        if c.get("kind") == "directional" and self._glr is not None:
+            self._dcusum = DirectionalCusum(scale=np.asarray(c["scale"], float), k=c["k"])
+        else:
+            self._cusum = Cusum(source=None, center=c["center"], spread=c["spread"], k=c["k"])
         self._h_cusum = float(c["threshold"])
+        self._reset_hist: deque[int] = deque(maxlen=HISTORY_WINDOWS)  # window end times by running index
         self._state = AlarmState(raise_windows=raise_windows, clear_windows=clear_windows, clear_ratio=clear_ratio)
         self._pooled0 = np.asarray(signature.stats.get("pooled_nominal", np.zeros(mean.shape)), float)
         self._window = 0
@@ -146,10 +152,13 @@ class Monitor:
         stat_o = self._omnibus.update(feats) / self._h_omni
         ratio = stat_o.copy()
         scores = np.zeros((n, q)) if q else None
+        z = None
         if self._glr is not None:
             g = self._glr.update(feats)
             ratio = np.maximum(ratio, g / self._h_glr)
             primary = g
+            if self._dcusum is not None:
+                z = self._glr.standardised(feats)
         else:
             primary = stat_o * self._h_omni
         alarm = np.empty(n, bool)
@@ -157,9 +166,17 @@ class Monitor:
         index = np.arange(self._window, self._window + n, dtype=np.int64)
         for i in range(n):
             t = int(t_end[i])
-            c = self._cusum.step(float(primary[i]))
-            if c == 0.0:
-                self._reset_t = t
+            self._reset_hist.append(t)
+            if z is not None:
+                dc = self._dcusum
+                c = dc.step(z[i])
+                # onset: the end of the last window at which the largest sum was zero
+                back = dc.count - 1 - int(dc.reset_window[dc.argmax])
+                self._reset_t = None if back >= len(self._reset_hist) else self._reset_hist[-1 - back]
+            else:
+                c = self._cusum.step(float(primary[i]))
+                if c == 0.0:
+                    self._reset_t = t
             ratio[i] = max(ratio[i], c / self._h_cusum)
             self._cum = pools[i].copy() if self._cum is None else self._cum + pools[i]
             self._t_hist.append(t)

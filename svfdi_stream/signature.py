@@ -35,6 +35,7 @@ import numpy as np
 from scipy import stats as _st
 
 from svfdi_stream.autoconfig import Config, auto_configure
+from svfdi_stream.comparator import Cusum, DirectionalCusum
 from svfdi_stream.errors import ConfigError, DataError, SignatureError
 from svfdi_stream.features import (
     Decimator,
@@ -55,6 +56,7 @@ from svfdi_stream.isolation import (
 FORMAT = "svfdi-signature"
 VERSION = 1
 DEFAULT_FALSE_ALARMS_PER_HOUR = 1.0 / 24.0
+CUSUM_K = 2.0  # allowance of the directional CUSUM, in held-out standard deviations of a projection
 
 __all__ = ["Signature", "FORMAT", "VERSION", "calibrate_threshold", "shrunk_covariance"]
 
@@ -245,7 +247,7 @@ class Signature:
         if directions is not None and directions.J.shape[0] != d:
             raise ConfigError("fault directions do not match the feature dimension", field="--model")
 
-        held: dict[str, list[np.ndarray]] = {"omnibus": [], "glr": []}
+        held: dict[str, list[np.ndarray]] = {"omnibus": [], "glr": [], "z": []}
         for k in (0, 1):
             fit, test = folds[k], folds[1 - k]
             mu_k, C_k, _ = shrunk_covariance(X[fit], len(fit) / run)
@@ -258,6 +260,7 @@ class Signature:
                 info = np.einsum("dq,dq->q", directions.J, PJ)
                 a = E @ PJ
                 held["glr"].append((a * a / info).max(axis=1))
+                held["z"].append(a / np.sqrt(info))
         windows_per_hour = 3600.0 / cfg.hop_s
         shares = {"omnibus": 0.25, "glr": 0.5, "cusum": 0.25} if directions is not None else \
             {"omnibus": 0.5, "cusum": 0.5}
@@ -273,22 +276,28 @@ class Signature:
                                        windows_per_hour=windows_per_hour, run=run)
             info["share"] = shares[name]
             thresholds["tests"][name] = info
-        # CUSUM over the primary statistic, standardised by its held-out median and 90 % quantile
-        primary = "glr" if directions is not None else "omnibus"
-        pv = np.concatenate(held[primary])
-        center = float(np.median(pv))
-        spread = float(max(np.quantile(pv, 0.9) - center, 1e-12))
-        k = 1.0
-        cus = []
-        for seq in held[primary]:
-            s, out = 0.0, np.empty(len(seq))
-            for i, v in enumerate(seq):
-                s = max(0.0, s + (v - center) / spread - k)
-                out[i] = s
-            cus.append(out)
-        cinfo = calibrate_threshold(cus, alarms_per_hour=shares["cusum"] * false_alarms_per_hour,
-                                    windows_per_hour=windows_per_hour, run=run)
-        cinfo.update(share=shares["cusum"], source=primary, center=center, spread=spread, k=k)
+        if directions is not None:
+            # two-sided CUSUM per direction on the standardised projections, scaled by their held-out spread
+            zs = np.vstack(held["z"])
+            scale = np.maximum(zs.std(axis=0), 1e-6)
+            k = CUSUM_K
+            cus = [DirectionalCusum(scale=scale, k=k).update(z) for z in held["z"]]
+            cinfo = calibrate_threshold(cus, alarms_per_hour=shares["cusum"] * false_alarms_per_hour,
+                                        windows_per_hour=windows_per_hour, run=run)
+            cinfo.update(share=shares["cusum"], kind="directional", source="glr projections",
+                         scale=scale.tolist(), k=k)
+        else:
+            # CUSUM over T², standardised by its held-out median and 90 % quantile
+            pv = np.concatenate(held["omnibus"])
+            center = float(np.median(pv))
+            spread = float(max(np.quantile(pv, 0.9) - center, 1e-12))
+            k = 1.0
+            cus = [Cusum(source=None, center=center, spread=spread, k=k).update_values(seq)
+                   for seq in held["omnibus"]]
+            cinfo = calibrate_threshold(cus, alarms_per_hour=shares["cusum"] * false_alarms_per_hour,
+                                        windows_per_hour=windows_per_hour, run=run)
+            cinfo.update(share=shares["cusum"], kind="omnibus", source="omnibus", center=center, spread=spread,
+                         k=k)
         cinfo["threshold"] = float(max(cinfo["threshold"], 3.0))
         thresholds["tests"]["cusum"] = cinfo
 
