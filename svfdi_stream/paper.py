@@ -218,7 +218,11 @@ def sensitivity(plant: Plant, outputs: Sequence[int], parameters: Sequence[str] 
 
 @dataclass(frozen=True)
 class NoiseStats:
-    """Singular values under measurement noise on Y_k: mean, covariance (r × r), the noise floor, runs."""
+    """Singular values under measurement noise on Y_k: mean, covariance (r × r), the noise floor, runs.
+
+    ``cov_first_order`` is the same covariance to first order in the noise (:func:`first_order_cov`), the
+    check on the simulation.
+    """
 
     mean: np.ndarray
     cov: np.ndarray
@@ -226,6 +230,7 @@ class NoiseStats:
     used: int
     runs: int
     snr_db: float
+    cov_first_order: np.ndarray
 
 
 def sigma_noise(plant: Plant, outputs: Sequence[int], *, snr_db: float = 40.0, runs: int = 200,
@@ -246,13 +251,28 @@ def sigma_noise(plant: Plant, outputs: Sequence[int], *, snr_db: float = 40.0, r
     floor = float(top_sigma(noise_only, rng.standard_normal((ROWS, 4)), 1, iterations=10)[0])
     r = int(np.sum(s0 > 5 * floor))
     if r == 0:
-        return NoiseStats(np.zeros(0), np.zeros((0, 0)), floor, 0, runs, snr_db)
+        return NoiseStats(np.zeros(0), np.zeros((0, 0)), floor, 0, runs, snr_db, np.zeros((0, 0)))
     H0 = recipe_hankel(Y)
     V = np.hstack([V0[:, :r], rng.standard_normal((ROWS, 4))])
     samples = np.empty((runs, r))
     for k in range(runs):
         samples[k] = top_sigma(H0 + recipe_hankel(rng.standard_normal(Y.shape) * std), V, r)
-    return NoiseStats(samples.mean(axis=0), np.atleast_2d(np.cov(samples, rowvar=False)), floor, r, runs, snr_db)
+    return NoiseStats(samples.mean(axis=0), np.atleast_2d(np.cov(samples, rowvar=False)), floor, r, runs, snr_db,
+                      first_order_cov(H0, std, r))
+
+
+def first_order_cov(H0: np.ndarray, std: np.ndarray, r: int) -> np.ndarray:
+    """Cov(σ_1..σ_r) to first order for independent noise of std ``std[c]`` on every Y_k of channel c.
+
+    dσ_i = u_iᵀ dH v_i = Σ_(k,c) e_k,c g_i[k, c] with g_i[k, c] = Σ_(a+b=k) u_i[a p + c] v_i[b] (the
+    antidiagonal sums of u_i v_iᵀ per channel, the zeroed corner k = 1000 left out), so
+    Cov(σ_i, σ_j) = Σ_(k,c) std_c² g_i[k, c] g_j[k, c].
+    """
+    p = std.size
+    U, _, Vt = np.linalg.svd(H0, full_matrices=False)
+    g = np.array([[np.convolve(U[c::p, i], Vt[i])[:COUNT] * std[c] for c in range(p)] for i in range(r)])
+    g = g.reshape(r, -1)
+    return g @ g.T
 
 
 def top_sigma(H: np.ndarray, V: np.ndarray, r: int, iterations: int = 3) -> np.ndarray:
@@ -394,6 +414,7 @@ def isolability_table(*, runs: int = 200, snr_db: float = 40.0, seed: int = 0, z
             ns = sigma_noise(plant, outs, snr_db=snr_db, runs=runs, seed=seed)
             S = sensitivity(plant, outs)
             iso = isolability(S, ns.cov, z)
+            iso_fo = isolability(S, ns.cov_first_order, z)
             idx = {p: i for i, p in enumerate(PARAMETERS)}
             hard = []
             visible = np.isfinite(iso["detect"])
@@ -408,6 +429,7 @@ def isolability_table(*, runs: int = 200, snr_db: float = 40.0, seed: int = 0, z
             configs.append({
                 "plant": name, "outputs": out_name, "sigma_used": ns.used, "noise_floor": ns.floor,
                 "sigma_std": np.sqrt(np.diag(ns.cov)).tolist(),
+                "sigma_std_first_order": np.sqrt(np.diag(ns.cov_first_order)).tolist(),
                 "sensitivity": {p: S[i, :ns.used].tolist() for p, i in idx.items()},
                 "detect": {p: _num(iso["detect"][i]) for p, i in idx.items()},
                 "invisible": [p for p, v in zip(PARAMETERS, visible, strict=True) if not v],
@@ -418,6 +440,7 @@ def isolability_table(*, runs: int = 200, snr_db: float = 40.0, seed: int = 0, z
                 i, j = idx[a], idx[b]
                 rows.append(_row(f"{name} {out_name} {a}~{b}", None, {
                     "angle_deg": _num(iso["angle_deg"][i, j]),
+                    "angle_deg_first_order": _num(iso_fo["angle_deg"][i, j]),
                     f"detect_{a}": _num(iso["detect"][i]), f"detect_{b}": _num(iso["detect"][j]),
                     f"isolate_{a}_from_{b}": _num(iso["isolate"][i, j]),
                     f"isolate_{b}_from_{a}": _num(iso["isolate"][j, i])}, None))
@@ -444,78 +467,3 @@ def reproduce(*, runs: int = 200, snr_db: float = 40.0, seed: int = 0) -> dict[s
     """Everything ``svfdi paper --json`` prints: ``{"tables": [...], "notes": [...]}``."""
     tables = [*tables_2_3(), table_4(), *tables_5_6(), isolability_table(runs=runs, snr_db=snr_db, seed=seed)]
     return {"tables": tables, "notes": [COUPLED_NOTE, get_plant("paper-coupled").note]}
-
-
-# ------------------------------------------------------------------------------------------ text
-
-
-def _fmt(v: Any, nd: int = 4) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, list) and len(v) == 2 and all(isinstance(x, float) for x in v):
-        return f"{v[0]:+.{nd}f}{v[1]:+.{nd}f}j"
-    if isinstance(v, list):
-        return " ".join(f"{x:.{nd}f}" if isinstance(x, float) else str(x) for x in v)
-    return f"{v:.{nd}f}" if isinstance(v, float) else str(v)
-
-
-def format_text(doc: dict[str, Any]) -> str:
-    """Human-readable side-by-side tables (the same content as the JSON)."""
-    out: list[str] = [f"note: {doc['notes'][0]}", ""]
-    for t in doc["tables"]:
-        head = f"Table {t['table']}: {t['title']}"
-        if "match" in t:
-            head += f"  [{'matches' if t['match'] else 'DIFFERS'}]"
-        out.append(head)
-        for key in ("recipe", "method"):
-            if key in t:
-                out.append(f"  {key}: {t[key]}")
-        if t["table"] in ("2", "3", "4"):
-            out.append(f"  {'':28s} {'printed':>20s} {'computed':>22s} {'abs err':>9s}")
-            for r in t["rows"]:
-                nd = 6 if t["table"] == "4" else 4
-                out.append(f"  {r['label']:28s} {_fmt(r['printed']):>20s} {_fmt(r['computed'], nd):>22s} "
-                           f"{r['abs_err']:9.1e}")
-        elif t["table"] in ("5", "6"):
-            nd = 4 if t["table"] == "5" else 0
-            out.append(f"  {'':22s} {'printed SV1..SV6':<{6 * (nd + 3)}s}  computed SV1..SV6")
-            for r in t["rows"]:
-                pr = " ".join(f"{x:.{nd}f}" for x in r["printed"])
-                co = " ".join(f"{x:.{nd}f}" for x in r["computed"])
-                out.append(f"  {r['label']:22s} {pr}   {co}{'   (moves no σ)' if r.get('invisible') else ''}")
-            if t["table"] == "5":
-                for name, c in t["closeness"].items():
-                    out.append(f"  {name}: mean |diff| {c['mean_abs_err']:.3f}, max {c['max_abs_err']:.3f}; "
-                               f"binarised at 0.95, {100 * c['table6_cells_agreeing']:.0f} % of Table 6 cells agree")
-            else:
-                iv = t["printed_threshold_interval"]
-                out.append("  thresholds turning the printed Table 5 into the printed Table 6: "
-                           + ", ".join(f"{n} ({v[0]:.4f}, {v[1]:.4f}]" for n, v in iv.items() if v)
-                           + f"; {t['threshold']:g} {'does' if t['reproduces_printed'] else 'does not'}")
-                for name, b in t["computed_best_threshold"].items():
-                    out.append(f"  computed Table 5 of {name}: best threshold {b['threshold']:.4f} agrees on "
-                               f"{100 * b['cells_agreeing']:.0f} % of the printed Table 6 cells")
-        else:
-            for c in t["configs"]:
-                det = ", ".join(f"{p} {_pct(v)}" for p, v in c["detect"].items() if v is not None)
-                if c["invisible"]:
-                    det += f"; moving no σ: {', '.join(c['invisible'])}"
-                out.append(f"  {c['plant']} outputs {c['outputs']} ({c['sigma_used']} σ above the noise): "
-                           f"detectable drift {det}")
-                hard = "; ".join(f"{h['pair'][0]}~{h['pair'][1]} ({_fmt(h['angle_deg'], 0)}°: "
-                                 f"{_pct(h['isolate'][0])}/{_pct(h['isolate'][1])})"
-                                 for h in c["hard_pairs"])
-                out.append(f"    pairs of detectable parameters not isolable within 20 %: {hard or 'none'}")
-            for r in t["rows"]:
-                c = r["computed"]
-                a, b = r["label"].split()[-1].split("~")
-                out.append(f"  {r['label']:28s} angle {_fmt(c['angle_deg'], 1):>5s}°  isolate {a} from {b} at "
-                           f"{_pct(c[f'isolate_{a}_from_{b}'])}, {b} from {a} at {_pct(c[f'isolate_{b}_from_{a}'])}")
-        if t.get("note"):
-            out.append(f"  note: {t['note']}")
-        out.append("")
-    return "\n".join(out).rstrip() + "\n"
-
-
-def _pct(v: float | None) -> str:
-    return "never" if v is None else f"{100 * v:.2g} %"

@@ -141,8 +141,10 @@ def test_d1_d2_d3_isolability_example_one():
     S1 = paper.sensitivity(plant, (0,))
     idx = {p: i for i, p in enumerate(paper.PARAMETERS)}
     assert np.all(S1[[idx["d2"], idx["d3"]]] == 0) and np.abs(S1[idx["d1"], :2]).min() > 0
-    ns = paper.sigma_noise(plant, (0, 1, 2), runs=40, seed=1)
+    ns = paper.sigma_noise(plant, (0, 1, 2), runs=60, seed=1)
     assert ns.used == 6 and np.all(np.diag(ns.cov) > 0)
+    # the simulated covariance agrees with the first-order one (std within the sampling error of 60 runs)
+    np.testing.assert_allclose(np.sqrt(np.diag(ns.cov)), np.sqrt(np.diag(ns.cov_first_order)), rtol=0.3)
     iso = paper.isolability(paper.sensitivity(plant, (0, 1, 2)), ns.cov)
     d = [idx["d1"], idx["d2"], idx["d3"]]
     ang = iso["angle_deg"][np.ix_(d, d)]
@@ -151,9 +153,19 @@ def test_d1_d2_d3_isolability_example_one():
     assert det[0] < det[1] < det[2]  # d3, the least damped mode's damper, needs the largest drift
 
 
-def test_paper_command_json(capsys):
-    assert main(["paper", "--json", "--runs", "20"]) == 0
-    doc = json.loads(capsys.readouterr().out)
+@pytest.fixture(scope="module")
+def paper_json():
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["paper", "--json", "--runs", "20"]) == 0
+    return json.loads(buf.getvalue())
+
+
+def test_paper_command_json(paper_json):
+    doc = paper_json
     tables = {t["table"]: t for t in doc["tables"]}
     assert set(tables) == {"2", "3", "4", "5", "6", "isolability"}
     for t in doc["tables"]:
@@ -162,9 +174,20 @@ def test_paper_command_json(capsys):
     assert tables["2"]["match"] and tables["3"]["match"] and tables["4"]["match"]
     assert tables["3"]["rows"][0]["printed"] == [-0.03, 3.9999]
     assert any("K33 = 2 k3" in n for n in doc["notes"])
-    assert len(tables["isolability"]["configs"]) == 4
+    configs = {(c["plant"], c["outputs"]): c for c in tables["isolability"]["configs"]}
+    assert len(configs) == 4
+    assert configs["paper-uncoupled", "q1"]["invisible"] == ["m2", "d2", "k2", "m3", "d3", "k3"]
+    assert configs["paper-uncoupled", "q1"]["sigma_used"] == 2  # σ3 (0.135) sits at the 40 dB noise floor
 
 
-def test_paper_command_text_and_bad_runs(capsys):
+def test_paper_command_text(paper_json, capsys):
+    from svfdi_stream.commands.paper import format_text
+
+    text = format_text(paper_json)
+    assert "K33 = 2 k3, D33 = 2 d3" in text.splitlines()[0]
+    assert "Table 2:" in text and "[matches]" in text and "DIFFERS" not in text
+    assert "paper-coupled σ6" in text and "6.984834" in text
+    assert "paper-uncoupled (0.9014, 0.9599]" in text and "0.95 does" in text
+    assert "moving no σ: m2, d2, k2, m3, d3, k3" in text
     assert main(["paper", "--runs", "5"]) == 2
     assert "--runs" in capsys.readouterr().err
