@@ -309,13 +309,20 @@ class RerunSink:
         import rerun.blueprint as rrb
 
         legend = " · ".join(f"{i} {p}" for i, p in enumerate(self.parameters))
+        # the whole run on the time axis, not a window behind the cursor; all plots share it
+        everything = rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
+
+        def plot(origin: str, name: str):
+            return rrb.TimeSeriesView(origin=origin, name=name, axis_x=rrb.TimeAxis(view_range=everything),
+                                      plot_legend=rrb.PlotLegend(corner="LeftTop"))
+
         left = [
-            rrb.TimeSeriesView(origin=f"/{ENTITY_SIGMA}", name=f"{self.feature_label} per window"),
-            rrb.TimeSeriesView(origin="/detection", name="Detection statistic, threshold and alarm"),
+            plot(f"/{ENTITY_SIGMA}", f"{self.feature_label} per window"),
+            plot("/detection", "Detection statistic, threshold and alarm"),
         ]
         shares = [3.0, 2.0]
         if self._bucket_ns:
-            left.append(rrb.TimeSeriesView(origin=f"/{ENTITY_RAW}", name="Raw channels (display rate)"))
+            left.append(plot(f"/{ENTITY_RAW}", "Raw channels (display rate)"))
             shares.append(2.0)
         right = rrb.Vertical(
             rrb.TextLogView(origin="/events", name="Alarms and stream events"),
@@ -325,7 +332,7 @@ class RerunSink:
         )
         return rrb.Blueprint(
             rrb.Horizontal(rrb.Vertical(*left, row_shares=shares), right, column_shares=[3.0, 2.0]),
-            rrb.TimePanel(timeline=TIMELINE_TIME),
+            rrb.TimePanel(timeline=TIMELINE_TIME, state="collapsed"),
             rrb.BlueprintPanel(state="collapsed"),
             rrb.SelectionPanel(state="collapsed"),
         )
