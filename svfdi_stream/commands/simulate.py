@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 
@@ -26,15 +27,57 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--encoding", choices=ENCODINGS, default="batch",
                         help="message encoding of the output topic (default batch)")
     parser.add_argument("--topic", default="/plant/outputs", help="output topic (default /plant/outputs)")
-    parser.add_argument("-o", "--output", required=True, metavar="OUT.mcap")
+    parser.add_argument("-o", "--output", required=True, metavar="OUT.mcap",
+                        help="the recording, or - for an MCAP stream on stdout (e.g. into svfdi monitor -)")
     parser.add_argument("--json", action="store_true", help="print what was written as JSON")
+    parser.add_argument("--realtime", action="store_true",
+                        help="act as a live logger: write each message when its samples are due by the wall clock "
+                        "and flush a chunk every --flush-s seconds (Ctrl-C / SIGTERM finish the file)")
+    parser.add_argument("--speed", type=float, default=1.0, metavar="X",
+                        help="with --realtime: X times faster than real time (default 1)")
+    parser.add_argument("--flush-s", type=float, default=1.0, metavar="S",
+                        help="with --realtime: seconds of recording per flushed chunk (default 1)")
+
+
+class _RealTime:
+    """Writer wrapper for ``--realtime``: each message waits until its last sample is due by the wall clock
+    (at ``speed`` times real time); a chunk is flushed once ``flush_ns`` of recording time have been written."""
+
+    def __init__(self, writer, *, span_ns: int, speed: float, flush_ns: int) -> None:
+        self._w, self._span_ns, self._speed, self._flush_ns = writer, span_ns, speed, flush_ns
+        self._t0: int | None = None
+        self._wall0 = 0.0
+        self._flushed_t = 0
+        writer.flush()  # the header and schemas go out at once: a follower can open the file
+
+    def __getattr__(self, name):
+        return getattr(self._w, name)
+
+    def add_message(self, *, log_time: int, **kw) -> None:
+        import time
+
+        due_t = int(log_time) + self._span_ns
+        if self._t0 is None:
+            self._t0, self._wall0, self._flushed_t = int(log_time), time.monotonic(), int(log_time)
+        delay = self._wall0 + (due_t - self._t0) / 1e9 / self._speed - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        self._w.add_message(log_time=log_time, **kw)
+        if due_t - self._flushed_t >= self._flush_ns:
+            self._w.flush()
+            self._flushed_t = due_t
 
 
 def run(args: argparse.Namespace) -> int:
     from svfdi_stream import __version__
+    from svfdi_stream.errors import ConfigError
     from svfdi_stream.plants import get_plant
     from svfdi_stream.simulate import parse_fault, simulate
 
+    if args.output == "-" and args.json:
+        raise ConfigError("with -o - the recording goes to stdout: --json cannot go there too", field="--json")
+    if not (args.speed > 0 and args.flush_s > 0):
+        raise ConfigError("--speed and --flush-s must be positive", field="--speed" if args.speed <= 0 else "--flush-s")
     plant = get_plant(args.plant)
     fault = parse_fault(args.fault) if args.fault else None
     sim = simulate(plant, duration_s=args.duration, rate_hz=args.rate, excitation=args.excitation,
@@ -44,8 +87,29 @@ def run(args: argparse.Namespace) -> int:
     truth = sim.truth()
     truth["command"] = "svfdi " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["simulate"] else ""
     metadata = {"truth": json.dumps(truth), "generator": f"svfdi-stream {__version__}"}
-    write_recording(args.output, sim.t_ns, sim.y, sim.channels, encoding=args.encoding, topic=args.topic,
-                    metadata=metadata)
+    out = sys.stdout.buffer if args.output == "-" else args.output
+    batch = 100
+    wrap = None
+    if args.realtime:
+        from svfdi_stream.io.output import signals_to_interrupt
+
+        batch = max(1, round(sim.rate_hz / 10))  # a message per 0.1 s
+        per_message = 1 if args.encoding.startswith("ros2") else batch
+        span_ns = int(round((per_message - 1) * 1e9 / sim.rate_hz))
+
+        def wrap(w):
+            return _RealTime(w, span_ns=span_ns, speed=args.speed, flush_ns=int(round(args.flush_s * 1e9)))
+
+    try:
+        with signals_to_interrupt() if args.realtime else contextlib.nullcontext():
+            write_recording(out, sim.t_ns, sim.y, sim.channels, encoding=args.encoding, topic=args.topic,
+                            metadata=metadata, batch_size=batch, wrap_writer=wrap)
+    except BrokenPipeError:  # the reader of stdout went away: nothing more to say on it
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        print("svfdi simulate: stdout was closed by its reader; stopped", file=sys.stderr)
+        return 0
     summary = {"output": args.output, **truth}
     if args.json:
         print(json.dumps(summary))

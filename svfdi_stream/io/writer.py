@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from typing import IO
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -38,10 +39,34 @@ LIBRARY = f"svfdi-stream/{__version__}"
 CHUNK_SIZE = 1 << 20
 
 
+class _CountingStream:
+    """A write-only stream (a pipe) that knows its position: mcap's Writer asks ``tell()``."""
+
+    def __init__(self, raw: IO[bytes]) -> None:
+        self._raw = raw
+        self._pos = 0
+
+    def write(self, data: bytes) -> int:
+        self._raw.write(data)
+        self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        self._raw.flush()
+
+
 @contextmanager
-def mcap_writer(path: str | os.PathLike, *, profile: str = "", chunk_size: int = CHUNK_SIZE) -> Iterator[Writer]:
-    """An started ``mcap.writer.Writer`` on ``path`` that is finished and closed however the block exits."""
-    f = open(path, "wb")  # noqa: SIM115 - closed below
+def mcap_writer(path: str | os.PathLike | IO[bytes], *, profile: str = "", chunk_size: int = CHUNK_SIZE
+                ) -> Iterator[Writer]:
+    """An started ``mcap.writer.Writer`` on ``path`` that is finished and closed however the block exits.
+
+    ``path`` may also be an open binary stream (e.g. ``sys.stdout.buffer``): written and flushed, not closed.
+    """
+    own = not hasattr(path, "write")
+    f = open(path, "wb") if own else _CountingStream(path)  # noqa: SIM115 - closed below
     try:
         w = Writer(f, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_data_crcs=True)
         w.start(profile=profile, library=LIBRARY)
@@ -50,7 +75,10 @@ def mcap_writer(path: str | os.PathLike, *, profile: str = "", chunk_size: int =
         finally:
             w.finish()
     finally:
-        f.close()
+        if own:
+            f.close()
+        else:
+            f.flush()
 
 
 def write_recording(
@@ -63,12 +91,13 @@ def write_recording(
     topic: str = "/plant/outputs",
     metadata: dict[str, str] | None = None,
     batch_size: int = 100,
+    wrap_writer: Callable[[Writer], Writer] | None = None,
 ) -> None:
     """Write plant outputs to an MCAP file in one of the input encodings.
 
     Parameters
     ----------
-    path : path of the new file (overwritten).
+    path : path of the new file (overwritten), or an open binary stream (e.g. stdout).
     t_ns : (n,) int, strictly increasing sample times in ns.
     y : (n, p) float, the samples.
     channels : p names.
@@ -76,6 +105,8 @@ def write_recording(
     topic : the topic.
     metadata : written as the MCAP metadata record ``svfdi`` (e.g. plant, fault, command).
     batch_size : samples per message for ``batch`` and ``json``.
+    wrap_writer : optional ``f(writer) -> writer`` wrapping the started writer before anything is written
+        (``svfdi simulate --realtime`` paces ``add_message`` by the wall clock and flushes chunks with it).
 
     Examples
     --------
@@ -108,6 +139,8 @@ def write_recording(
     period = int(np.median(np.diff(t_ns))) if len(t_ns) > 1 else 0
     profile = "ros2" if encoding.startswith("ros2") else ""
     with mcap_writer(path, profile=profile) as w:
+        if wrap_writer is not None:
+            w = wrap_writer(w)
         if metadata:
             w.add_metadata("svfdi", {str(k): str(v) for k, v in metadata.items()})
         if encoding == "batch":
