@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -147,18 +148,27 @@ def test_monitor_gives_the_windows_and_alarms_of_replay(case, tmp_path, capsys, 
     assert got.metadata["svfdi.status"]["status"] == "completed"
 
 
-def test_time_jump_is_a_gap_line_and_windows_restart(case, tmp_path, capsys):
+def monitor_here(argv: list[str], capsys, monkeypatch, stdin=None) -> tuple[int, str, str]:
+    """``svfdi monitor`` in this process (``stdin``: the binary stream it reads for ``-``)."""
+    if stdin is not None:
+        monkeypatch.setattr(sys, "stdin", SimpleNamespace(buffer=stdin))
+    capsys.readouterr()
+    rc = main(["monitor", *argv, "--json-lines"])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_time_jump_is_a_gap_line_and_windows_restart(case, tmp_path, capsys, monkeypatch):
     rec = tmp_path / "live.mcap"
     logger = start_logger(tmp_path, rec, npz=case["npz"], jump_at=1000, jump_ns=5_000_000_000, sleep_s=0.01)
     try:
-        mon = subprocess.run(monitor_cmd(str(rec), case["sig"], "--follow"), env=ENV, capture_output=True,
-                             text=True, timeout=90)
+        rc, stdout, stderr = monitor_here([str(rec), "--signature", case["sig"], "--follow"], capsys, monkeypatch)
         assert logger.wait(timeout=30) == 0
     finally:
         logger.kill()
-    assert mon.returncode == 0, mon.stderr
-    check_no_traceback(mon.stderr)
-    events = lines_of(mon.stdout)
+    assert rc == 0, stderr
+    check_no_traceback(stderr)
+    events = lines_of(stdout)
     gaps = [e for e in events if e["event"] == "gap"]
     assert len(gaps) == 1 and "gap of" in gaps[0]["message"]
     assert gaps[0]["t_s"] == pytest.approx(1000 / RATE_HZ + 5.0)
@@ -170,59 +180,63 @@ def test_time_jump_is_a_gap_line_and_windows_restart(case, tmp_path, capsys):
 # inputs that end badly: one line, the summary of what was processed, no traceback, no hang
 
 
-def test_stream_cut_in_the_middle(case, tmp_path):
+def test_stream_cut_in_the_middle(case, tmp_path, capsys, monkeypatch):
     logger = start_logger(tmp_path, "-", npz=case["npz"], cut_after=30, cut_mode="exit", sleep_s=0.0)
     try:
-        mon = subprocess.run(monitor_cmd("-", case["sig"]), env=ENV, stdin=logger.stdout, capture_output=True,
-                             text=True, timeout=90)
+        rc, stdout, stderr = monitor_here(["-", "--signature", case["sig"]], capsys, monkeypatch, stdin=logger.stdout)
     finally:
         logger.stdout.close()
         logger.wait(timeout=30)
-    assert mon.returncode == 2
-    check_no_traceback(mon.stderr)
-    err = mon.stderr.strip().splitlines()
+    assert rc == 2
+    check_no_traceback(stderr)
+    err = stderr.strip().splitlines()
     assert len(err) == 1 and "the stream ended at byte" in err[0] and "before the recording was finished" in err[0]
-    summary = lines_of(mon.stdout)[-1]
+    summary = lines_of(stdout)[-1]
     assert summary["event"] == "summary" and summary["samples"] == 30 * 5 * 10
     assert summary["error"] in err[0]
 
 
-def test_logger_stopped_mid_record_is_waited_for_then_idle_timeout(case, tmp_path):
+def test_logger_stopped_mid_record_is_waited_for_then_idle_timeout(case, tmp_path, capsys, monkeypatch):
     rec = tmp_path / "live.mcap"
     logger = start_logger(tmp_path, rec, npz=case["npz"], cut_after=30, cut_mode="hang", sleep_s=0.0)
     try:
-        mon = subprocess.run(monitor_cmd(str(rec), case["sig"], "--follow", "--idle-timeout", "1"), env=ENV,
-                             capture_output=True, text=True, timeout=90)
+        rc, stdout, stderr = monitor_here([str(rec), "--signature", case["sig"], "--follow", "--idle-timeout", "1"],
+                                          capsys, monkeypatch)
     finally:
         logger.kill()
         logger.wait()
-    assert mon.returncode == 2
-    check_no_traceback(mon.stderr)
-    err = mon.stderr.strip().splitlines()
+    assert rc == 2
+    check_no_traceback(stderr)
+    err = stderr.strip().splitlines()
     assert len(err) == 1 and "no data for 1 seconds" in err[0]
-    events = lines_of(mon.stdout)
+    events = lines_of(stdout)
     assert not [e for e in events if e["event"] in ("gap", "warning")]  # the half record is not damage
     assert events[-1]["samples"] == 30 * 5 * 10
 
 
-def test_logger_stopped_mid_record_then_restarted_on_a_new_file(case, tmp_path):
+def test_logger_stopped_mid_record_then_restarted_on_a_new_file(case, tmp_path, capsys, monkeypatch):
     rec = tmp_path / "live.mcap"
     out = tmp_path / "out.mcap"
     first = start_logger(tmp_path, rec, npz=case["npz"], cut_after=20, cut_mode="exit", sleep_s=0.0)
     assert first.wait(timeout=30) == 0
-    mon = subprocess.Popen(monitor_cmd(str(rec), case["sig"], "--follow", "-o", str(out)), env=ENV,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
+
+    def restart() -> None:
         deadline = time.monotonic() + 60
-        while not out.exists() and mon.poll() is None and time.monotonic() < deadline:
+        while not out.exists() and time.monotonic() < deadline:
             time.sleep(0.02)  # the monitor has read what is complete and waits at the half record
+        time.sleep(0.1)
         d = np.load(case["npz"])
         write_recording(tmp_path / "new.mcap", d["t_ns"][:500], d["y"][:500], CHANNELS)
         os.replace(tmp_path / "new.mcap", rec)  # the restarted logger's new file
-        stdout, stderr = mon.communicate(timeout=60)
+
+    th = threading.Thread(target=restart)
+    th.start()
+    try:
+        rc, stdout, stderr = monitor_here([str(rec), "--signature", case["sig"], "--follow", "-o", str(out),
+                                           "--idle-timeout", "60"], capsys, monkeypatch)
     finally:
-        mon.kill()
-    assert mon.returncode == 0, stderr
+        th.join()
+    assert rc == 0, stderr
     check_no_traceback(stderr)
     err = stderr.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("svfdi monitor: warning:") and "replaced by a new one" in err[0]
@@ -258,13 +272,13 @@ def test_sigterm_while_following_finishes_the_outputs(case, tmp_path):
     assert len(output.windows) == summary["windows"]
 
 
-def test_not_an_mcap_on_stdin_is_one_line(case):
-    mon = subprocess.run(monitor_cmd("-", case["sig"]), env=ENV, input=b"hello, not an mcap\n" * 10,
-                         capture_output=True, timeout=60)
-    assert mon.returncode == 2
-    err = mon.stderr.decode().strip().splitlines()
+def test_not_an_mcap_on_stdin_is_one_line(case, capsys, monkeypatch):
+    rc, _, stderr = monitor_here(["-", "--signature", case["sig"]], capsys, monkeypatch,
+                                 stdin=io.BytesIO(b"hello, not an mcap\n" * 10))
+    assert rc == 2
+    err = stderr.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("svfdi monitor: error: <stdin>"), err
-    check_no_traceback(mon.stderr.decode())
+    check_no_traceback(stderr)
 
 
 def test_usage_errors(case, tmp_path, capsys):
@@ -363,3 +377,54 @@ def test_foxglove_server_from_the_command_line(case):
     assert events[0]["event"] == "alarm_raised" and events[-1]["event"] == "summary"
     raised_ns = client.messages[LOG_TOPIC][0][0]
     assert raised_ns == events[0]["t_ns"]
+
+
+# ------------------------------------------------------------------------------------------------------
+# the set-up of docs/live.md (shortened): svfdi simulate --realtime as the logger
+
+
+@pytest.mark.parametrize("mode", ["pipe", "follow"])
+def test_simulate_realtime_as_the_logger(tmp_path, capsys, monkeypatch, mode):
+    from svfdi_stream.plants import get_plant
+    from svfdi_stream.simulate import simulate
+
+    nominal = simulate(get_plant("paper-uncoupled"), duration_s=120, seed=1)
+    cfg = Config(feature="sv", rate_hz=nominal.rate_hz, decimate=1, rows=6, cols=60, rank=4, hop=20)
+    sig = str(tmp_path / "sig.json")
+    Signature.learn(nominal.y, rate_hz=nominal.rate_hz, channels=nominal.channels, config=cfg).save(sig)
+    sim_args = ["--plant", "paper-uncoupled", "--duration", "20", "--seed", "3", "--fault", "k1:-50%@10s"]
+    live = ["--realtime", "--speed", "20", "--flush-s", "0.5"]
+    rec = tmp_path / "live.mcap"
+    out = "-" if mode == "pipe" else str(rec)
+    logger = subprocess.Popen([sys.executable, "-m", "svfdi_stream", "simulate", *sim_args, *live, "-o", out],
+                              env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        if mode == "pipe":
+            rc, stdout, stderr = monitor_here(["-", "--signature", sig], capsys, monkeypatch, stdin=logger.stdout)
+        else:
+            rc, stdout, stderr = monitor_here([str(rec), "--signature", sig, "--follow"], capsys, monkeypatch)
+        assert logger.wait(timeout=60) == 0, logger.stderr.read()
+    finally:
+        logger.kill()
+        logger.stdout.close()
+        logger.stderr.close()
+    assert rc == 0, stderr
+    check_no_traceback(stderr)
+    assert main(["simulate", *sim_args, "-o", str(tmp_path / "ref.mcap")]) == 0
+    capsys.readouterr()
+    ref = replay(tmp_path / "ref.mcap", sig, capsys)
+    summary = lines_of(stdout)[-1]
+    assert summary["samples"] == 2000
+    assert_close(without_recording(summary), without_recording(ref))
+
+
+def test_latency_benchmark_smoke(tmp_path):
+    out = tmp_path / "latency.json"
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "live_latency.py"
+    run = subprocess.run([sys.executable, str(script), "--quick", "-o", str(out)], env=ENV, capture_output=True,
+                         text=True, timeout=180)
+    assert run.returncode == 0, run.stderr
+    doc = json.loads(out.read_text())
+    assert doc["latency_s"]["n"] == 1 and len(doc["runs"]) == 1 and doc["runs"][0]["alarms"]
+    assert set(doc["runs"][0]["alarms"][0]) >= {"latency_s", "flush_wait_s", "flush_to_line_s"}
+    assert "| alarm latency" in out.with_suffix(".md").read_text()
