@@ -110,10 +110,12 @@ def _timestamps(t_ns: np.ndarray) -> np.ndarray:
     return np.asarray(t_ns, dtype=np.int64).astype("datetime64[ns]")
 
 
-def _format_isolation(isolation: Sequence) -> str:
+def _format_isolation(isolation: Sequence, top: int = 4) -> str:
+    """The best ``top`` hypotheses, best first (the bar chart shows every parameter's score)."""
     if not isolation:
         return "no hypothesis"
-    return ", ".join(f"{h.parameter} {h.drift:+.1%} (score {h.score:.2f})" for h in isolation)
+    text = ", ".join(f"{h.parameter} {h.drift:+.1%} (score {h.score:.2f})" for h in isolation[:top])
+    return text + (f", … {len(isolation) - top} more" if len(isolation) > top else "")
 
 
 class RerunSink:

@@ -412,3 +412,102 @@ def test_sink_from_args_save(tmp_path):
     assert isinstance(sink, RerunSink) and sink.mode == "save" and not sink.live
     sink.close()
     assert rc.RrdReader(out).recordings()
+
+
+# ---------------------------------------------------------------------- a real replay, read back
+
+ROOT = Path(__file__).resolve().parents[1]
+K2_DROP = ROOT / "recordings" / "chain4-k2-drop.mcap"
+CHAIN4_SIG = ROOT / "recordings" / "chain4.signature.json"
+
+
+def _rows(path: Path, entity: str, column: str, index: str = "window") -> list[tuple]:
+    """(index value, cell) for the rows of ``entity`` that hold ``column``."""
+    rows = read_entity(path, entity, index=index)
+    return [(i, v) for i, v in zip(rows[index], rows[f"/{entity}:{column}"], strict=True) if v is not None]
+
+
+@pytest.fixture(scope="module")
+def replayed(tmp_path_factory):
+    """``svfdi replay --json -o OUT.mcap --rerun-save OUT.rrd`` on the bundled k2-drop recording."""
+    if not (K2_DROP.is_file() and CHAIN4_SIG.is_file()):
+        pytest.skip("the bundled chain4 recording and signature are missing")
+    import contextlib
+    import io
+    import json
+
+    from svfdi_stream.cli import main
+    from svfdi_stream.io.output import read_output
+
+    out = tmp_path_factory.mktemp("replay")
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        code = main(["replay", str(K2_DROP), "--signature", str(CHAIN4_SIG), "--json",
+                     "-o", str(out / "out.mcap"), "--rerun-save", str(out / "out.rrd")])
+    assert code == 0
+    return out / "out.rrd", json.loads(stdout.getvalue()), read_output(out / "out.mcap")
+
+
+def test_replay_rrd_has_one_row_per_window_equal_to_the_mcap_output(replayed):
+    rrd, summary, output = replayed
+    assert summary["windows"] > 10 and len(output.windows) == summary["windows"]
+    sigma = _rows(rrd, ENTITY_SIGMA, "Scalars:scalars")
+    assert [w for w, _ in sigma] == list(range(summary["windows"])) == output.windows.index.tolist()
+    np.testing.assert_array_equal(np.array([v for _, v in sigma]), output.windows.sigma)
+    assert np.array([v for _, v in sigma]).shape[1] == summary["config"]["rank"]
+    for entity, field in ((ENTITY_STATISTIC, "statistic"), (ENTITY_THRESHOLD, "threshold"), (ENTITY_ALARM, "alarm")):
+        values = [v[0] for _, v in _rows(rrd, entity, "Scalars:scalars")]
+        np.testing.assert_array_equal(values, getattr(output.windows, field).astype(float), err_msg=entity)
+    stamps = [t for t, _ in _rows(rrd, ENTITY_SIGMA, "Scalars:scalars", index="time")]
+    ns = np.array([np.datetime64(t, "ns").astype(np.int64) for t in stamps])
+    np.testing.assert_array_equal(ns, output.windows.t_ns)
+
+
+def test_replay_alarms_are_warn_text_logs_at_the_json_times(replayed):
+    rrd, summary, output = replayed
+    assert summary["alarms"], "the k2 drop should raise an alarm"
+    logs = _rows(rrd, ENTITY_ALARM_LOG, "TextLog:text", index="time")
+    levels = [lv[0] for _, lv in _rows(rrd, ENTITY_ALARM_LOG, "TextLog:level", index="time")]
+    raised = [(t, tx[0]) for (t, tx), lv in zip(logs, levels, strict=True) if lv == "WARN"]
+    cleared = [(t, tx[0]) for (t, tx), lv in zip(logs, levels, strict=True) if lv == "INFO"]
+    assert len(raised) == len(summary["alarms"])
+    assert len(cleared) == sum(a["cleared_s"] is not None for a in summary["alarms"])
+    t0_ns = int(output.windows.t_ns[0]) - int(round(summary["config"]["window_s"] * 1e9))  # about the first sample
+    for (t, text), alarm in zip(raised, summary["alarms"], strict=True):
+        at_s = (np.datetime64(t, "ns").astype(np.int64) - t0_ns) / 1e9
+        assert abs(at_s - alarm["raised_s"]) < 1.0
+        assert text.startswith(f"ALARM raised at {alarm['raised_s']:.1f} s")
+        best = alarm["isolation_at_raise"][0]
+        assert f"isolation: {best['parameter']} {best['drift']:+.1%}" in text
+    assert [a.t_ns for a in output.alarms if a.kind == "raised"] == [
+        int(np.datetime64(t, "ns").astype(np.int64)) for t, _ in raised]
+
+
+def test_replay_rrd_raw_channels_and_isolation(replayed):
+    rrd, summary, output = replayed
+    raw = _rows(rrd, ENTITY_RAW, "Scalars:scalars", index="time")
+    span_s = summary["samples"] / summary["config"]["rate_hz"]
+    assert 0.9 * 20 * span_s <= len(raw) <= 20 * span_s + 2  # 20 Hz display rate
+    assert len(raw[0][1]) == 4  # chain4's four channels
+    bars = dict(_rows(rrd, ENTITY_ISOLATION, "BarChart:values"))
+    scores = output.windows.scores
+    expected = {int(w): s for w, s in zip(output.windows.index, scores, strict=True) if np.isfinite(s).any()}
+    assert sorted(bars) == sorted(expected)
+    for w, s in expected.items():
+        np.testing.assert_array_equal(np.asarray(bars[w][0]["buffer"]), s)
+    assert np.all(scores[~output.windows.alarm] == 0) and scores[output.windows.alarm].any()
+
+
+def test_realtime_replay_logs_live_the_same_values(replayed, tmp_path):
+    rrd, summary, _ = replayed
+    from svfdi_stream.cli import main
+
+    live = tmp_path / "live.rrd"
+    code = main(["replay", str(K2_DROP), "--signature", str(CHAIN4_SIG), "--json", "--realtime", "--speed", "2000",
+                 "--rerun-save", str(live)])
+    assert code == 0
+    for entity in (ENTITY_SIGMA, ENTITY_STATISTIC, ENTITY_ALARM):
+        a, b = _rows(live, entity, "Scalars:scalars"), _rows(rrd, entity, "Scalars:scalars")
+        assert [w for w, _ in a] == [w for w, _ in b], entity
+        # 0.1 s pieces instead of whole blocks: the same windows up to rounding
+        np.testing.assert_allclose([v for _, v in a], [v for _, v in b], rtol=1e-9, atol=1e-12, err_msg=entity)
