@@ -457,6 +457,11 @@ def identify(
         Calibration (chain4, 20 min at 100 Hz and 40 dB, 30 seeds): the jackknife damping std was within
         ~20 % of the seed-to-seed spread, 1.7 % of damping errors exceeded 3σ (small damping estimates
         come with small std, so the tail is heavier than normal) and frequencies were within 0.35 %.
+        A jackknife std from g segments has g - 1 degrees of freedom, so error / std is roughly Student's t
+        with g - 1 = 7 degrees of freedom, not normal: about 2 % beyond 3 std and 0.5 % beyond 4 std are
+        expected. Measured over 40 further seeds: chain4 3.1 % beyond 3 std (largest 4.6), frequencies
+        within 0.35 %; two modes 4x apart (0.25 and 1 Hz, both ζ = 0.2 %) 2.5 % beyond 3 std (largest
+        4.2), frequencies within 0.62 % (0.25 Hz mode; within 0.25 % in 39 of 40 seeds).
 
     Examples
     --------
@@ -590,14 +595,18 @@ def identify(
 
 
 def _drop_twins(keep: np.ndarray, raw: RawModes, idx: np.ndarray, tol: float = 0.02) -> np.ndarray:
-    """Of two kept modes within ``tol`` in frequency with alike shapes, keep the larger contribution.
+    """Of two kept modes that overlap in frequency with alike shapes, keep the larger contribution.
 
-    Overspecified ERA on noisy correlations sometimes splits one physical mode into two close poles.
+    Overspecified ERA on noisy correlations sometimes splits one physical mode into two close poles, or
+    adds a heavily damped pole beside a lightly damped one. Two modes overlap when their frequencies are
+    closer than ``tol`` or than the larger damping ratio (the half-power half-width ζ f of the broader
+    peak), both relative to the frequency.
     """
     out: list[int] = []
+    f, z = raw.frequency_hz, raw.damping_ratio
     for k in sorted(keep, key=lambda k: -raw.contribution[idx[k]]):
         i = idx[k]
-        if all(abs(raw.frequency_hz[i] - raw.frequency_hz[idx[o]]) > tol * raw.frequency_hz[i]
+        if all(abs(f[i] - f[idx[o]]) > max(tol, z[i], z[idx[o]]) * f[i]
                or _coherence(raw.shapes[i], raw.shapes[idx[o]]) ** 2 < 0.8 for o in out):
             out.append(k)
     return np.array(sorted(out, key=lambda k: raw.frequency_hz[idx[k]]), int)

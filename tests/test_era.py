@@ -146,3 +146,50 @@ def test_bad_input():
         era.identify(const, 0.01)
     with pytest.raises(DataError):
         era.realize(np.zeros((10, 2)))
+
+
+def _two_modes():
+    """Two masses in a chain with modes 4x apart (0.25 and 1.0 Hz), both damped at ζ = 0.2 %."""
+    from svfdi_stream.plants import GROUND, Element, Plant, Sensor
+
+    elements = (Element("spring", "k1", GROUND, 0), Element("damper", "d1", GROUND, 0),
+                Element("spring", "k2", 0, 1), Element("damper", "d2", 0, 1))
+    values = {"m1": 1.0, "m2": 1.0, "k1": 5.319, "k2": 18.3134, "d1": 0.01447, "d2": 0.008473}
+    return Plant("two-modes", ("m1", "m2"), elements, (Sensor(0), Sensor(1)), values, (0, 1))
+
+
+def test_light_damping_and_modes_four_times_apart():
+    """ζ = 0.2 % on both modes, 0.25 and 1.0 Hz: exact from an impulse response, calibrated from ambient data.
+
+    Ambient, 8 seeds of 20 min at 100 Hz and 40 dB: frequencies within 0.5 %; error / jackknife std is
+    roughly Student's t with 7 degrees of freedom (8 segments), so 14 of the 16 damping errors within 3 std
+    and all within 5 are asked (measured 15 and 4.2).
+    """
+    plant = _two_modes()
+    true = plant.modes()
+    np.testing.assert_allclose(true.damping_ratio, 0.002, rtol=1e-3)
+    np.testing.assert_allclose(true.frequency_hz, [0.25, 1.0], rtol=1e-5)
+    sim = simulate(plant, duration_s=60, rate_hz=20, excitation="impulse", snr_db=None)
+    modes = era.identify(sim.y, 0.05)
+    np.testing.assert_allclose(modes.frequency_hz, true.frequency_hz, rtol=1e-3)
+    np.testing.assert_allclose(modes.damping_ratio, true.damping_ratio, rtol=2e-2)
+    ratios = []
+    for seed in range(8):
+        sim = simulate(plant, duration_s=1200, rate_hz=100, snr_db=40, seed=seed)
+        modes = era.identify(sim.y, 0.01)
+        assert len(modes) == 2, (seed, modes.frequency_hz)
+        np.testing.assert_allclose(modes.frequency_hz, true.frequency_hz, rtol=5e-3)
+        ratios.append(np.abs(modes.damping_ratio - true.damping_ratio) / modes.std_damping_ratio)
+    ratios = np.concatenate(ratios)
+    assert np.sum(ratios < 3) >= 14 and np.all(ratios < 5), ratios
+
+
+def test_no_heavily_damped_twin_beside_a_lightly_damped_mode():
+    # chain4 seed 119 gave a 19 %-damped pole at 0.293 Hz beside the 0.2 %-damped 0.299 Hz mode, 2.3 %
+    # apart (outside the 2 % split-pole rule) but inside the twin's own half-power bandwidth
+    plant = get_plant("chain4")
+    sim = simulate(plant, duration_s=1200, rate_hz=100, snr_db=40, seed=119)
+    modes = era.identify(sim.y, 0.01)
+    assert len(modes) == 4, (modes.frequency_hz, modes.damping_ratio)
+    np.testing.assert_allclose(modes.frequency_hz, plant.modes().frequency_hz, rtol=5e-3)
+    assert np.all(modes.damping_ratio < 0.02)
