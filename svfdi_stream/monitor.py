@@ -100,6 +100,8 @@ class Monitor:
         self._alarms: list[_Alarm] = []
         self._open: _Alarm | None = None
         self._window_ns = int(round(signature.config.window_s * 1e9))
+        #: per test, statistic / threshold of each window of the last ``update`` ("omnibus", "glr", "cusum")
+        self.last_ratios: dict[str, np.ndarray] = {}
 
     # ------------------------------------------------------------------ read-only state
     @property
@@ -163,6 +165,9 @@ class Monitor:
             primary = stat_o * self._h_omni
         alarm = np.empty(n, bool)
         events: list[AlarmEvent] = []
+        per_test = {"omnibus": stat_o.copy(), "cusum": np.empty(n)}
+        if self._glr is not None:
+            per_test["glr"] = g / self._h_glr
         index = np.arange(self._window, self._window + n, dtype=np.int64)
         for i in range(n):
             t = int(t_end[i])
@@ -177,6 +182,7 @@ class Monitor:
                 c = self._cusum.step(float(primary[i]))
                 if c == 0.0:
                     self._reset_t = t
+            per_test["cusum"][i] = c / self._h_cusum
             ratio[i] = max(ratio[i], c / self._h_cusum)
             self._cum = pools[i].copy() if self._cum is None else self._cum + pools[i]
             self._t_hist.append(t)
@@ -201,6 +207,7 @@ class Monitor:
                 by = {h.parameter: h.score for h in self._open.latest}
                 scores[i] = [by.get(p, 0.0) for p in self.parameters]
         self._window += n
+        self.last_ratios = per_test
         batch = WindowBatch(t_ns=t_end.astype(np.int64), index=index, sigma=self._feature.sigma.copy(),
                             statistic=ratio, threshold=np.ones(n), alarm=alarm, scores=scores,
                             parameters=self.parameters)

@@ -1,0 +1,445 @@
+"""Detection quality over a grid of seeded simulations (DESIGN.md, "Detection quality").
+
+Grid: plants (paper-uncoupled, paper-coupled, chain4) × excitation (ambient, impulse) × SNR (40/30/20 dB)
+× each parameter × drop of 1/2/5/10/20 % × abrupt and ramp (300 s) faults. Per cell (plant, excitation,
+SNR) one signature is learned with no options (auto-configuration) from one hour of nominal data
+(seed 101) with model fault directions for every parameter (central differences ±5 %, 1800 s runs, seed
+7); each fault run (seed from its grid index, onset after warm-up) is monitored and scored:
+
+- detected: the first alarm raised at or after the onset, within the run; delay = raise time - onset;
+- top-1 isolation: the best hypothesis of that alarm's latest ranking (pooled since the onset, at the end
+  of the run) is the faulty parameter; drift error = |estimated - true drift| in percentage points;
+- false alarms per hour: alarms on independent nominal runs (seeds 5000+) per cell, and alarms raised
+  before the onset of the fault runs;
+- isolability: the signature's pairs that cannot be told apart and the parameters it reports as not
+  reliably detectable, plus the confusions measured.
+
+The targets section uses chain4, 100 Hz, 40 dB, ambient excitation: labelled fault directions of the
+four springs (one recording each at -5 %, seeds 401-404), 5 % spring drops (seeds 600+), an unlabelled
+signature (no directions) on 10 % drops, 24 one-hour nominal runs (seeds 7000-7023) at the default false
+alarm rate, excitation level ×2 and ×0.5, and the cost per window at the default configuration.
+
+Usage: ``python benchmarks/detection.py [--quick] [--workers 2] [-o benchmarks/results]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+PLANTS = ("paper-uncoupled", "paper-coupled", "chain4")
+EXCITATIONS = ("ambient", "impulse")
+SNRS = (40.0, 30.0, 20.0)
+DRIFTS = (0.01, 0.02, 0.05, 0.10, 0.20)
+SHAPES = ("abrupt", "ramp")
+RAMP_S = 300.0
+IMPULSE_PERIOD_S = 30.0
+NOMINAL_S = 3600.0
+NOMINAL_SEED = 101
+MODEL_SEED = 7
+
+
+def _cell_key(plant: str, excitation: str, snr: float) -> str:
+    return f"{plant}/{excitation}/{snr:g}dB"
+
+
+def _simulate(plant_name: str, *, duration_s: float, excitation: str, snr_db: float, seed: int, fault=None,
+              force_std: float = 1.0):
+    from svfdi_stream.plants import get_plant
+    from svfdi_stream.simulate import simulate
+
+    return simulate(get_plant(plant_name), duration_s=duration_s, rate_hz=100.0, excitation=excitation,
+                    snr_db=snr_db, seed=seed, fault=fault, force_std=force_std,
+                    impulse_period_s=IMPULSE_PERIOD_S if excitation == "impulse" else None)
+
+
+def learn_cell(task: dict) -> dict:
+    """Learn one cell's signature; returns its path and a summary."""
+    from svfdi_stream.plants import get_plant
+    from svfdi_stream.signature import Signature
+
+    plant = get_plant(task["plant"])
+    nom = _simulate(task["plant"], duration_s=task["nominal_s"], excitation=task["excitation"],
+                    snr_db=task["snr"], seed=NOMINAL_SEED)
+    params = task.get("parameters") or list(plant.parameters)
+    t0 = time.perf_counter()
+    try:
+        opts = {"parameters": params, "duration_s": task["model_s"], "snr_db": task["snr"], "seed": MODEL_SEED,
+                "excitation": task["excitation"],
+                "impulse_period_s": IMPULSE_PERIOD_S if task["excitation"] == "impulse" else None}
+        sig = Signature.learn(nom.y, rate_hz=nom.rate_hz, channels=nom.channels, model=plant, model_options=opts)
+    except Exception as err:  # a cell that cannot be learned is reported, not fatal
+        return {**task, "error": f"{type(err).__name__}: {err}"}
+    sig.save(task["path"])
+    diag = sig.diagnostics
+    return {**task, "learn_s": time.perf_counter() - t0, "config": sig.config.to_json(),
+            "thresholds": {k: v["threshold"] for k, v in sig.thresholds["tests"].items()},
+            "not_isolable": diag["isolability"]["not_isolable"],
+            "not_reliably_detectable": [k for k, v in diag["detectability"]["per_parameter"].items()
+                                        if not v["reliably_detectable"]]}
+
+
+def _score(sig, sim, onset_s: float | None) -> dict[str, Any]:
+    from svfdi_stream.monitor import Monitor
+
+    mon = Monitor(sig)
+    up = mon.update(sim.y, sim.t_ns)
+    summ = mon.summary(int(sim.t_ns[0]))
+    raised = list(summ["alarms"])
+    before = [a for a in raised if onset_s is not None and a["raised_s"] < onset_s]
+    after = [a for a in raised if onset_s is None or a["raised_s"] >= onset_s]
+    out: dict[str, Any] = {"windows": len(up.windows), "alarms": len(raised), "alarms_before_onset": len(before)}
+    if onset_s is not None:
+        if after:
+            a = after[0]
+            out.update(detected=True, delay_s=a["raised_s"] - onset_s,
+                       top1=a["isolation"][0]["parameter"] if a["isolation"] else None,
+                       drift_est=a["isolation"][0]["drift"] if a["isolation"] else None,
+                       top1_at_raise=a["isolation_at_raise"][0]["parameter"] if a["isolation_at_raise"] else None)
+        else:
+            out.update(detected=False)
+    return out
+
+
+def fault_runs(task: dict) -> list[dict]:
+    """Every run of one (cell, parameter): drifts × shapes."""
+    from svfdi_stream.signature import Signature
+    from svfdi_stream.simulate import Fault
+
+    sig = Signature.load(task["path"])
+    out = []
+    for i, (drift, shape) in enumerate((d, s) for d in task["drifts"] for s in task["shapes"]):
+        seed = task["seed"] + i
+        fault = Fault(task["parameter"], -drift, task["onset_s"], RAMP_S if shape == "ramp" else 0.0)
+        try:
+            sim = _simulate(task["plant"], duration_s=task["duration_s"], excitation=task["excitation"],
+                            snr_db=task["snr"], seed=seed, fault=fault)
+            r = _score(sig, sim, task["onset_s"])
+        except Exception as err:  # reported per run
+            r = {"detected": False, "alarms_before_onset": 0, "error": f"{type(err).__name__}: {err}"}
+        out.append({"cell": task["cell"], "parameter": task["parameter"], "drift": -drift, "shape": shape,
+                    "seed": seed, **r})
+    return out
+
+
+def nominal_runs(task: dict) -> dict:
+    from svfdi_stream.signature import Signature
+
+    sig = Signature.load(task["path"])
+    alarms, hours = 0, 0.0
+    for k in range(task["count"]):
+        sim = _simulate(task["plant"], duration_s=task["duration_s"], excitation=task["excitation"],
+                        snr_db=task["snr"], seed=task["seed"] + k, force_std=task.get("force_std", 1.0))
+        r = _score(sig, sim, None)
+        alarms += r["alarms"]
+        hours += task["duration_s"] / 3600.0
+    return {"cell": task["cell"], "force_std": task.get("force_std", 1.0), "alarms": alarms, "hours": hours,
+            "seeds": [task["seed"], task["seed"] + task["count"] - 1]}
+
+
+# ---------------------------------------------------------------------------------------------- targets
+
+def target_runs(task: dict) -> dict:
+    """chain4 40 dB ambient: labelled springs, unlabelled omnibus, excitation change, cost per window."""
+    from svfdi_stream.monitor import Monitor
+    from svfdi_stream.signature import Signature
+    from svfdi_stream.simulate import Fault
+
+    kind = task["kind"]
+    nom = _simulate("chain4", duration_s=task["nominal_s"], excitation="ambient", snr_db=40.0, seed=NOMINAL_SEED)
+    if kind == "labelled":
+        springs = ["k1", "k2", "k3", "k4"]
+        lab = []
+        for j, k in enumerate(springs):
+            rec = _simulate("chain4", duration_s=task["labelled_s"], excitation="ambient", snr_db=40.0,
+                            seed=401 + j, fault=Fault(k, -0.05, 0.0))
+            lab.append((k, -0.05, rec.y, f"simulated {k} -5 % seed {401 + j}"))
+        sig = Signature.learn(nom.y, rate_hz=100.0, channels=nom.channels, fault_recordings=lab)
+    else:
+        sig = Signature.learn(nom.y, rate_hz=100.0, channels=nom.channels)
+    res: dict[str, Any] = {"kind": kind, "config": sig.config.to_json(),
+                           "false_alarms_per_hour": sig.thresholds["false_alarms_per_hour"],
+                           "thresholds": {k: v["threshold"] for k, v in sig.thresholds["tests"].items()}}
+    if sig.directions is not None:
+        res["isolability"] = sig.diagnostics["isolability"]
+    runs = []
+    drift = -0.05 if kind == "labelled" else -0.10
+    for j, k in enumerate(["k1", "k2", "k3", "k4"]):
+        for rep in range(task["repeats"]):
+            seed = 600 + 10 * j + rep + (0 if kind == "labelled" else 500)
+            sim = _simulate("chain4", duration_s=task["onset_s"] + 400.0, excitation="ambient", snr_db=40.0,
+                            seed=seed, fault=Fault(k, drift, task["onset_s"]))
+            mon = Monitor(sig)
+            up = mon.update(sim.y, sim.t_ns)
+            summ = mon.summary(0)
+            after = [a for a in summ["alarms"] if a["raised_s"] >= task["onset_s"]]
+            r: dict[str, Any] = {"parameter": k, "drift": drift, "seed": seed, "detected": bool(after),
+                                 "alarms_before_onset": sum(a["raised_s"] < task["onset_s"] for a in summ["alarms"])}
+            if after:
+                a = after[0]
+                r["delay_s"] = a["raised_s"] - task["onset_s"]
+                r["onset_error_s"] = None if a["onset_s"] is None else a["onset_s"] - task["onset_s"]
+                if a["isolation"]:
+                    r.update(top1=a["isolation"][0]["parameter"], drift_est=a["isolation"][0]["drift"],
+                             top1_at_raise=a["isolation_at_raise"][0]["parameter"])
+                # which test was above its threshold at the raise
+                idx = int(np.searchsorted(up.windows.t_ns, int(round(a["raised_s"] * 1e9))))
+                r["tests_at_raise"] = [name for name, v in mon.last_ratios.items()
+                                       if idx < len(v) and v[idx] >= 1.0]
+            runs.append(r)
+    res["runs"] = runs
+    if kind == "labelled":
+        nominal = []
+        for force in (1.0, 2.0, 0.5):
+            count = task["nominal_hours"] if force == 1.0 else task["level_hours"]
+            alarms = 0
+            for h in range(count):
+                sim = _simulate("chain4", duration_s=3600.0, excitation="ambient", snr_db=40.0,
+                                seed=(7000 if force == 1.0 else 8000 + int(force * 10)) + h, force_std=force)
+                mon = Monitor(sig)
+                t0 = time.perf_counter()
+                up = mon.update(sim.y, sim.t_ns)
+                dt = time.perf_counter() - t0
+                alarms += len(mon.summary(0)["alarms"])
+                if force == 1.0 and h == 0:
+                    res["cost_per_window_us"] = 1e6 * dt / max(len(up.windows), 1)
+                    res["cost_windows"] = len(up.windows)
+            nominal.append({"force_std": force, "hours": count, "alarms": alarms})
+        res["nominal"] = nominal
+    return res
+
+
+# ---------------------------------------------------------------------------------------------- driver
+
+def _plan(quick: bool, tmp: Path) -> tuple[list[dict], dict]:
+    from svfdi_stream.plants import get_plant
+
+    if quick:
+        plants, excs, snrs, drifts, shapes = ("chain4",), ("ambient",), (40.0,), (0.05, 0.20), ("abrupt",)
+        params = {"chain4": ["k2", "k4"]}
+        sizes = {"nominal_s": 1200.0, "model_s": 600.0, "fa_runs": 1, "fa_s": 1800.0}
+        targets = {"nominal_s": 1200.0, "labelled_s": 600.0, "repeats": 1, "onset_s": 200.0, "nominal_hours": 1,
+                   "level_hours": 1}
+    else:
+        plants, excs, snrs, drifts, shapes = PLANTS, EXCITATIONS, SNRS, DRIFTS, SHAPES
+        params = {p: list(get_plant(p).parameters) for p in plants}
+        sizes = {"nominal_s": NOMINAL_S, "model_s": 1800.0, "fa_runs": 2, "fa_s": 3600.0}
+        targets = {"nominal_s": NOMINAL_S, "labelled_s": 1800.0, "repeats": 5, "onset_s": 300.0,
+                   "nominal_hours": 24, "level_hours": 2}
+    cells = []
+    for plant in plants:
+        for exc in excs:
+            for snr in snrs:
+                key = _cell_key(plant, exc, snr)
+                cells.append({"cell": key, "plant": plant, "excitation": exc, "snr": snr,
+                              "path": str(tmp / (key.replace("/", "_") + ".json")), "parameters": params[plant],
+                              "nominal_s": sizes["nominal_s"], "model_s": sizes["model_s"]})
+    return cells, {"drifts": drifts, "shapes": shapes, "sizes": sizes, "targets": targets, "params": params}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="a small subset (chain4, ambient, 40 dB, k2/k4)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("-o", "--output", default=None, help="directory for detection.json and detection.md")
+    ap.add_argument("--no-targets", action="store_true", help="skip the chain4 targets section")
+    args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmpdir:
+        cells, plan = _plan(args.quick, Path(tmpdir))
+        ctx = get_context("spawn" if sys.platform == "darwin" else "fork")
+        with ctx.Pool(max(1, args.workers)) as pool:
+            tgt = [] if args.no_targets else [
+                pool.apply_async(target_runs, ({"kind": k, **plan["targets"]},)) for k in ("labelled", "unlabelled")]
+            learned = pool.map(learn_cell, cells, chunksize=1)
+            ok = [c for c in learned if "error" not in c]
+            tasks = []
+            for c in ok:
+                win = c["config"]["window_s"]
+                onset = max(300.0, 2.0 * win)
+                duration = onset + max(600.0, 6.0 * win) + (RAMP_S if "ramp" in plan["shapes"] else 0.0)
+                for j, param in enumerate(c["parameters"]):
+                    base = 100_000 * (cells.index(next(x for x in cells if x["cell"] == c["cell"])) + 1) + 1000 * j
+                    tasks.append({**c, "parameter": param, "drifts": plan["drifts"], "shapes": plan["shapes"],
+                                  "onset_s": onset, "duration_s": duration, "seed": base})
+            nom_tasks = [{**c, "count": plan["sizes"]["fa_runs"], "duration_s": plan["sizes"]["fa_s"],
+                          "seed": 5000 + 100 * i} for i, c in enumerate(ok)]
+            runs = [r for rs in pool.map(fault_runs, tasks, chunksize=1) for r in rs]
+            noms = pool.map(nominal_runs, nom_tasks, chunksize=1)
+            targets = [t.get() for t in tgt]
+    report = summarise(learned, runs, noms, targets, plan, quick=args.quick)
+    report["elapsed_s"] = time.perf_counter() - t_start
+    report["machine"] = {"python": platform.python_version(), "cpus": os.cpu_count(), "workers": args.workers}
+    text = json.dumps(report, indent=1, sort_keys=True)
+    if args.output:
+        out = Path(args.output)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "detection.json").write_text(text + "\n")
+        (out / "detection.md").write_text(markdown(report) + "\n")
+    else:
+        print(markdown(report))
+    return 0
+
+
+def _rate(xs: list[bool]) -> float | None:
+    return None if not xs else float(np.mean(xs))
+
+
+def summarise(learned, runs, noms, targets, plan, *, quick: bool) -> dict:
+    cells = {}
+    for c in learned:
+        key = c["cell"]
+        entry: dict[str, Any] = {k: c.get(k) for k in ("plant", "excitation", "snr")}
+        if "error" in c:
+            entry["error"] = c["error"]
+            cells[key] = entry
+            continue
+        entry.update(config={k: c["config"][k] for k in ("feature", "decimate", "rows", "cols", "rank", "hop",
+                                                         "window_s", "hop_s")},
+                     thresholds=c["thresholds"], not_isolable=c["not_isolable"],
+                     not_reliably_detectable=c["not_reliably_detectable"])
+        mine = [r for r in runs if r["cell"] == key]
+        by = {}
+        for param in c["parameters"]:
+            for drift in plan["drifts"]:
+                for shape in plan["shapes"]:
+                    rs = [r for r in mine if r["parameter"] == param and r["drift"] == -drift and r["shape"] == shape]
+                    by.setdefault(f"{drift:.0%}/{shape}", []).extend(rs)
+        table = {}
+        for k, rs in by.items():
+            det = [r for r in rs if r["detected"]]
+            delays = [r["delay_s"] for r in det]
+            table[k] = {"runs": len(rs), "detection": _rate([r["detected"] for r in rs]),
+                        "mean_delay_s": float(np.mean(delays)) if delays else None,
+                        "p95_delay_s": float(np.percentile(delays, 95)) if delays else None,
+                        "top1": _rate([r.get("top1") == r["parameter"] for r in det]),
+                        "drift_error_pp": float(np.median([abs(r["drift_est"] - r["drift"]) * 100 for r in det
+                                                           if r.get("drift_est") is not None]))
+                        if det else None}
+        entry["by_drift"] = table
+        per_param = {}
+        for param in c["parameters"]:
+            rs = [r for r in mine if r["parameter"] == param and abs(r["drift"]) >= 0.05]
+            det = [r for r in rs if r["detected"]]
+            conf: dict[str, int] = {}
+            for r in det:
+                if r.get("top1") and r["top1"] != param:
+                    conf[r["top1"]] = conf.get(r["top1"], 0) + 1
+            per_param[param] = {"detection_ge5": _rate([r["detected"] for r in rs]),
+                                "top1_ge5": _rate([r.get("top1") == param for r in det]), "confused_with": conf}
+        entry["per_parameter_drift_ge_5pct"] = per_param
+        n = [x for x in noms if x["cell"] == key]
+        hours = sum(x["hours"] for x in n)
+        alarms = sum(x["alarms"] for x in n)
+        pre_h = sum(r.get("onset_s", 0) for r in mine) / 3600.0
+        entry["false_alarms"] = {"nominal_hours": hours, "nominal_alarms": alarms,
+                                 "per_hour": alarms / hours if hours else None,
+                                 "pre_onset_alarms": sum(r["alarms_before_onset"] for r in mine)}
+        del pre_h
+        cells[key] = entry
+    return {"quick": quick, "grid": {"plants": sorted({c["plant"] for c in learned}),
+                                     "drifts": list(plan["drifts"]), "shapes": list(plan["shapes"]),
+                                     "ramp_s": RAMP_S, "impulse_period_s": IMPULSE_PERIOD_S,
+                                     "sizes": plan["sizes"]},
+            "cells": cells, "runs": runs, "targets": targets}
+
+
+def _f(v, fmt="{:.0f}", none="–"):
+    return none if v is None else fmt.format(v)
+
+
+def markdown(rep: dict) -> str:
+    L = ["# Detection quality", ""]
+    L.append(f"Generated by `python benchmarks/detection.py{' --quick' if rep['quick'] else ''} -o "
+             f"benchmarks/results` in {rep.get('elapsed_s', 0) / 60:.0f} min on {rep['machine']['workers']} "
+             "worker processes. Seeds are fixed (see the module docstring); every number below is measured.")
+    L.append("")
+    for t in rep["targets"]:
+        L += _targets_md(t)
+    L += ["## Grid", "", f"Drops {', '.join(f'{d:.0%}' for d in rep['grid']['drifts'])}; shapes "
+          f"{', '.join(rep['grid']['shapes'])} (ramp {rep['grid']['ramp_s']:.0f} s); impulse excitation: one "
+          f"impulse every {rep['grid']['impulse_period_s']:.0f} s. Signatures: auto-configuration, model "
+          "directions of every parameter.", ""]
+    for key, c in rep["cells"].items():
+        L.append(f"### {key}")
+        L.append("")
+        if "error" in c:
+            L += [f"Not learned: {c['error']}", ""]
+            continue
+        cfg = c["config"]
+        fa = c["false_alarms"]
+        L.append(f"Config: {cfg['feature']}, Q={cfg['decimate']}, L={cfg['rows']}, K={cfg['cols']}, "
+                 f"r={cfg['rank']}, window {cfg['window_s']:.0f} s, hop {cfg['hop_s']:.1f} s. False alarms: "
+                 f"{fa['nominal_alarms']} in {fa['nominal_hours']:.1f} h of nominal runs, "
+                 f"{fa['pre_onset_alarms']} before the onset in fault runs.")
+        L.append(f"Not reliably detectable (signature): {', '.join(c['not_reliably_detectable']) or 'none'}; "
+                 f"cannot be told apart: {', '.join(f'{a}~{b}' for a, b, _ in c['not_isolable']) or 'none'}.")
+        L.append("")
+        L.append("| drop/shape | runs | P(detect) | mean delay s | p95 delay s | top-1 | drift err (pp, median) |")
+        L.append("|---|---|---|---|---|---|---|")
+        for k, v in c["by_drift"].items():
+            L.append(f"| {k} | {v['runs']} | {_f(v['detection'], '{:.2f}')} | {_f(v['mean_delay_s'])} | "
+                     f"{_f(v['p95_delay_s'])} | {_f(v['top1'], '{:.2f}')} | {_f(v['drift_error_pp'], '{:.1f}')} |")
+        L.append("")
+        L.append("Per parameter (drops ≥ 5 %): " + "; ".join(
+            f"{p} det {_f(v['detection_ge5'], '{:.2f}')} top-1 {_f(v['top1_ge5'], '{:.2f}')}"
+            + (f" (→ {', '.join(f'{a}×{n}' for a, n in v['confused_with'].items())})" if v["confused_with"] else "")
+            for p, v in c["per_parameter_drift_ge_5pct"].items()))
+        L.append("")
+    return "\n".join(L)
+
+
+def _targets_md(t: dict) -> list[str]:
+    runs = t["runs"]
+    det = [r for r in runs if r["detected"]]
+    delays = [r["delay_s"] for r in det]
+    cfg = t["config"]
+    L = [f"## Targets: chain4, 100 Hz, 40 dB, ambient — {t['kind']} signature", ""]
+    L.append(f"Config (auto): {cfg['feature']}, Q={cfg['decimate']}, L={cfg['rows']}, K={cfg['cols']}, "
+             f"r={cfg['rank']}, window {cfg['window_s']:.1f} s, hop {cfg['hop_s']:.1f} s; thresholds for "
+             f"{t['false_alarms_per_hour']:.4f} false alarms/h.")
+    drift = runs[0]["drift"] if runs else 0
+    L.append(f"{abs(drift):.0%} drops of k1-k4, {len(runs)} runs: detected {len(det)}/{len(runs)}, delay mean "
+             f"{_f(np.mean(delays) if delays else None)} s, max {_f(max(delays) if delays else None)} s, "
+             f"within 120 s: {sum(d <= 120 for d in delays)}/{len(runs)}.")
+    if t["kind"] == "labelled":
+        top = [r.get("top1") == r["parameter"] for r in det]
+        errs = [abs(r["drift_est"] - r["drift"]) * 100 for r in det if r.get("drift_est") is not None]
+        L.append(f"Top-1 isolation {_f(np.mean(top) if top else None, '{:.0%}')} ({sum(top)}/{len(det)}); drift "
+                 f"estimate error max {_f(max(errs) if errs else None, '{:.2f}')} pp, median "
+                 f"{_f(np.median(errs) if errs else None, '{:.2f}')} pp.")
+        for n in t.get("nominal", []):
+            L.append(f"Nominal, excitation ×{n['force_std']:g}: {n['alarms']} alarms in {n['hours']} h.")
+        if "cost_per_window_us" in t:
+            L.append(f"Cost per window (whole monitor update, one thread): {t['cost_per_window_us']:.0f} µs "
+                     f"over {t['cost_windows']} windows.")
+    else:
+        tests = sorted({x for r in det for x in r.get("tests_at_raise", [])})
+        L.append(f"Tests above threshold at the raises: {', '.join(tests) or 'none'} (no directions: the omnibus "
+                 "T² and its CUSUM).")
+    L.append("")
+    L.append("| parameter | seed | delay s | onset err s | top-1 (at raise) | drift est |")
+    L.append("|---|---|---|---|---|---|")
+    for r in runs:
+        L.append(f"| {r['parameter']} | {r['seed']} | {_f(r.get('delay_s'))} | {_f(r.get('onset_error_s'))} | "
+                 f"{r.get('top1', '–')} ({r.get('top1_at_raise', '–')}) | {_f(r.get('drift_est'), '{:+.3f}')} |")
+    L.append("")
+    return L
+
+
+if __name__ == "__main__":
+    sys.exit(main())
