@@ -511,3 +511,18 @@ def test_realtime_replay_logs_live_the_same_values(replayed, tmp_path):
         assert [w for w, _ in a] == [w for w, _ in b], entity
         # 0.1 s pieces instead of whole blocks: the same windows up to rounding
         np.testing.assert_allclose([v for _, v in a], [v for _, v in b], rtol=1e-9, atol=1e-12, err_msg=entity)
+
+
+def test_live_example_streams_the_simulator_into_rerun(tmp_path, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("live_rerun", ROOT / "examples" / "live_rerun.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    out = tmp_path / "live.rrd"
+    assert example.main(["--rerun-save", str(out), "--speed", "0", "--duration", "400",
+                         "--signature", str(CHAIN4_SIG)]) == 0
+    sigma = _rows(out, ENTITY_SIGMA, "Scalars:scalars")
+    assert len(sigma) > 20 and [w for w, _ in sigma] == list(range(len(sigma)))
+    assert "alarm raised" in capsys.readouterr().err
+    assert _rows(out, ENTITY_ALARM_LOG, "TextLog:level", index="time")[0][1] == ["WARN"]
