@@ -59,17 +59,48 @@ OUTPUT_SUFFIX = ".replay.mcap"
 _BLAS_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-class SingleThreadedBlas(WorkerPlugin):
-    """Keeps BLAS single-threaded in every worker (one replay per core; multithreaded OpenBLAS spins).
+#: glibc ``mallopt`` parameters and the values a replay worker gets (see :class:`ReplayWorkerSettings`).
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_MMAP_THRESHOLD = 32 << 20  # glibc's largest: blocks and windows come from the heap and are reused
+_TRIM_THRESHOLD = 64 << 20
 
-    A local cluster sets the variables before a worker process starts; on an existing cluster this plugin
-    sets them in each worker (present and future) for anything that loads BLAS later.
+
+def _heap_for_arrays() -> bool:
+    """Undo the effect of Dask's ``MALLOC_TRIM_THRESHOLD_`` in this process (glibc only); True when done.
+
+    Dask starts workers with ``MALLOC_TRIM_THRESHOLD_=65536`` to give memory back to the OS. Setting it
+    also switches off glibc's dynamic mmap threshold, so every array over 128 kB (a source block, a
+    window) is a fresh ``mmap`` whose pages fault in one by one: a replay took 1.5x the CPU time it takes
+    in a plain process (measured on chain4 at the default configuration). Raising both thresholds gives
+    back what the dynamic threshold would do.
+    """
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ:
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)) and bool(
+            libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD))
+    except (OSError, AttributeError):  # not glibc
+        return False
+
+
+class ReplayWorkerSettings(WorkerPlugin):
+    """Worker settings for replays: single-threaded BLAS, and glibc's heap back for numpy arrays.
+
+    Multithreaded OpenBLAS spins on small problems with one replay per core; Dask's
+    ``MALLOC_TRIM_THRESHOLD_`` makes every array allocation a page-faulting ``mmap`` (see
+    :func:`_heap_for_arrays`). A local cluster is started without that variable and with the BLAS
+    variables set; on an existing cluster this plugin sets them in each worker (present and future): the
+    BLAS variables for anything that loads BLAS later, the malloc thresholds through ``mallopt``.
     """
 
-    name = "svfdi-single-threaded-blas"
+    name = "svfdi-replay-worker-settings"
 
     def setup(self, worker: Any) -> None:
         os.environ.update(_BLAS_ENV)
+        _heap_for_arrays()
 
 
 def output_names(paths: Sequence[str | os.PathLike], outdir: str | os.PathLike) -> list[str]:
@@ -156,7 +187,7 @@ def connect(scheduler: str | None = None, workers: int | None = None) -> Iterato
     """A client of the cluster at ``scheduler``, or of a new local one that is shut down on exit.
 
     The local cluster has ``workers`` (default 2) worker processes of one thread each, on 127.0.0.1 only,
-    no dashboard, BLAS single-threaded.
+    no dashboard, BLAS single-threaded, glibc's malloc left at its defaults.
     """
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}", field="--workers")
@@ -170,19 +201,21 @@ def connect(scheduler: str | None = None, workers: int | None = None) -> Iterato
             raise ConfigError(f"cannot reach the Dask scheduler at {scheduler}: {err}".splitlines()[0],
                               field="--scheduler") from None
         with client:
-            client.register_plugin(SingleThreadedBlas())
+            client.register_plugin(ReplayWorkerSettings())
             yield client
         return
     import dask
 
-    with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
+    # no MALLOC_TRIM_THRESHOLD_ in the workers' environment (see _heap_for_arrays)
+    with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+                          "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
         cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address=None, env=dict(_BLAS_ENV), silence_logs=logging.ERROR,
                                # no dashboard; its bare HTTP endpoint (/health) on any free loopback port
                                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
     try:
         with Client(cluster, set_as_default=False) as client:
-            client.register_plugin(SingleThreadedBlas())
+            client.register_plugin(ReplayWorkerSettings())
             yield client
     finally:
         cluster.close()

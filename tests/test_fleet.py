@@ -177,24 +177,25 @@ def test_signature_recomputed_when_every_worker_dies(client, scheduler, tmp_path
     marker_dir = tmp_path / "markers"
     marker_dir.mkdir()
     paths = _specs(tmp_path / "recs", [2.0, 2.0, 0.2, 0.2])
+    workers = sorted(client.run(os.getpid).values())
     killed: list[int] = []
 
-    def kill_all_workers_once():  # both workers hold the signature by then: its only copies are lost
+    def kill_every_worker_once():  # every copy of the signature is lost with them
         deadline = time.monotonic() + 30
         while not killed and time.monotonic() < deadline:
-            pids = _markers(marker_dir, "rec0.mcap") + _markers(marker_dir, "rec1.mcap")
-            if len(set(pids)) == 2:
+            if _markers(marker_dir, "rec0.mcap"):
                 time.sleep(0.3)
-                for pid in set(pids):
+                for pid in workers:
                     os.kill(pid, signal.SIGKILL)
                     killed.append(pid)
             time.sleep(0.02)
 
-    threading.Thread(target=kill_all_workers_once, daemon=True).start()
+    threading.Thread(target=kill_every_worker_once, daemon=True).start()
     replay = functools.partial(fake_replay, marker_dir=str(marker_dir))
     report = fleet.replay_many(paths, {"sig": 1}, scheduler=scheduler, replay=replay)
-    assert len(killed) == 2, "rec0 and rec1 never ran side by side"
+    assert killed == workers and len(workers) == 2
     assert report["recordings"] == [fake_replay(p, None).summary for p in paths]
+    assert set(workers) & set(_markers(marker_dir, "rec0.mcap"))  # rec0 was running when they died
     assert not [k for k in client.who_has() if str(k).startswith("svfdi-signature-")]  # released after the run
 
 
@@ -218,3 +219,18 @@ def test_real_replays_equal_sequential_replay(scheduler, tmp_path):
     expected = [replay_file(p, signature).summary for p in paths]
     assert json.dumps(report, sort_keys=True) == json.dumps({"recordings": expected}, sort_keys=True)
     assert all(e["windows"] > 0 for e in expected)
+
+
+def test_workers_keep_glibc_heap_for_arrays(client):
+    # Dask's MALLOC_TRIM_THRESHOLD_ turns every array over 128 kB into a page-faulting mmap (1.5x a replay's
+    # CPU time): the local cluster starts without it, and the plugin raises the thresholds where it is set
+    assert not any(client.run(lambda: "MALLOC_TRIM_THRESHOLD_" in os.environ).values())
+    import subprocess
+    import sys
+
+    code = "from svfdi_stream import fleet; print(fleet._heap_for_arrays())"
+    for env, expected in (({"MALLOC_TRIM_THRESHOLD_": "65536"}, "True"), ({}, "False")):
+        base = {k: v for k, v in os.environ.items() if k != "MALLOC_TRIM_THRESHOLD_"}
+        out = subprocess.run([sys.executable, "-c", code], env={**base, **env}, capture_output=True, text=True,
+                             check=True)
+        assert out.stdout.strip() == expected
