@@ -273,12 +273,14 @@ def test_sigterm_while_following_finishes_the_outputs(case, tmp_path):
 
 
 def test_not_an_mcap_on_stdin_is_one_line(case, capsys, monkeypatch):
-    rc, _, stderr = monitor_here(["-", "--signature", case["sig"]], capsys, monkeypatch,
-                                 stdin=io.BytesIO(b"hello, not an mcap\n" * 10))
+    rc, stdout, stderr = monitor_here(["-", "--signature", case["sig"]], capsys, monkeypatch,
+                                      stdin=io.BytesIO(b"hello, not an mcap\n" * 10))
     assert rc == 2
     err = stderr.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("svfdi monitor: error: <stdin>"), err
     check_no_traceback(stderr)
+    summary = lines_of(stdout)[-1]  # scripts reading the lines still get their last one
+    assert summary["event"] == "summary" and summary["samples"] == 0 and summary["error"] in err[0]
 
 
 def test_usage_errors(case, tmp_path, capsys):
@@ -289,7 +291,8 @@ def test_usage_errors(case, tmp_path, capsys):
     bad = tmp_path / "other.mcap"
     write_recording(bad, np.arange(100) * 10_000_000, np.zeros((100, 2)), ["a", "b"])
     assert main(["monitor", str(bad), "--signature", case["sig"], "--follow"]) == 2
-    assert "differ from the signature's" in capsys.readouterr().err
+    out = capsys.readouterr()
+    assert "differ from the signature's" in out.err and "0 samples" in out.out
 
 
 def test_a_finished_file_without_follow_is_a_replay(case, capsys):
@@ -428,3 +431,23 @@ def test_latency_benchmark_smoke(tmp_path):
     assert doc["latency_s"]["n"] == 1 and len(doc["runs"]) == 1 and doc["runs"][0]["alarms"]
     assert set(doc["runs"][0]["alarms"][0]) >= {"latency_s", "flush_wait_s", "flush_to_line_s"}
     assert "| alarm latency" in out.with_suffix(".md").read_text()
+
+
+def test_the_commands_of_docs_live_md_parse():
+    """Every ``svfdi`` command in docs/live.md is accepted by the parser (the set-up itself runs above)."""
+    import re
+    import shlex
+
+    from svfdi_stream.cli import build_parser
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "live.md").read_text()
+    blocks = re.findall(r"```\n(.*?)```", text, flags=re.S)
+    commands = [part.strip().rstrip("&").strip() for block in blocks for line in block.splitlines()
+                for part in re.split(r"\|(?!\s*-)|&&", line) if part.strip().startswith("svfdi ")]
+    assert len(commands) >= 6
+    parser = build_parser()
+    for command in commands:
+        if "[" in command:  # the synopsis
+            continue
+        args = parser.parse_args(shlex.split(command)[1:])
+        assert args.command in ("simulate", "learn", "monitor")

@@ -114,15 +114,13 @@ def _open_source(args: argparse.Namespace, on_idle: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from svfdi_stream import replay as rp
-    from svfdi_stream.errors import SvfdiError
+    from svfdi_stream.errors import ConfigError, SvfdiError
     from svfdi_stream.io.live import LiveSourceError
     from svfdi_stream.monitor import Monitor
     from svfdi_stream.results import StreamEvent
     from svfdi_stream.signature import Signature
 
     if args.json and args.json_lines:
-        from svfdi_stream.errors import ConfigError
-
         raise ConfigError("choose one of --json and --json-lines", field="--json-lines")
     signature = Signature.load(args.signature)
     name = "<stdin>" if args.source == "-" else args.source
@@ -146,10 +144,16 @@ def run(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             return _report(args, {"recording": name, "samples": 0, **monitor.summary(0), "interrupted": True},
                            None, None)
-        except LiveSourceError as err:  # a live input that ended (or went quiet) before its first samples
+        except ConfigError:  # bad usage: no summary
+            raise
+        except SvfdiError as err:  # not MCAP, no such topic, or a live input that ended before its first samples
             return _report(args, {"recording": name, "samples": 0, **monitor.summary(0), "error": str(err)},
                            err, None)
-        signature.check_channels(recording.channels, file=recording.path)
+        try:
+            signature.check_channels(recording.channels, file=recording.path)
+        except SvfdiError as err:
+            return _report(args, {"recording": name, "samples": 0, **monitor.summary(0), "error": str(err)},
+                           err, None)
         try:
             try:
                 sinks = _make_sinks(args, signature, monitor, recording)
