@@ -150,6 +150,7 @@ def _expand_step(G, Q, Z, A, S, theta, V):
     R -= np.dot(U, np.dot(U.T, R))
     R -= np.dot(U, np.dot(U.T, R))
     W, _r = np.linalg.qr(R)
+    W = np.ascontiguousarray(W)
     W -= np.dot(U, np.dot(U.T, W))
     W, _r = np.linalg.qr(W)
     W = np.ascontiguousarray(W)
@@ -385,8 +386,8 @@ def update_kernel(
                 if err <= tol:
                     done = True
                     break
-                if it == max_iter:
-                    break
+                if it == max_iter or (it >= 1 and err == np.inf):
+                    break  # no certifiable gap below σ_r even after an improvement step: exact SVD
                 if not have_g:
                     _assemble_gram(hist, s, p, L, G)
                     have_g = True

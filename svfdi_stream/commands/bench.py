@@ -1,15 +1,56 @@
-"""`svfdi bench` (not built yet)."""
+"""``svfdi bench``: per-window latency of the streaming engine against the exact baseline (W1-W3)."""
 
 from __future__ import annotations
 
 import argparse
-
-from svfdi_stream.errors import ConfigError
+import json
+import sys
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="a few-second smoke run with the same output shape (numbers not meaningful)",
+    )
+    parser.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    parser.add_argument("-o", "--output", metavar="FILE", help="also write the JSON report to FILE")
+    parser.add_argument("--workload", action="append", metavar="NAME",
+                        help="only this workload (W1, W2, W3); repeatable (default: all)")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
-    raise ConfigError("svfdi bench is not available yet")
+    from pathlib import Path
+
+    from svfdi_stream import bench
+    from svfdi_stream.errors import ConfigError
+
+    out_path = None
+    if args.output:
+        out_path = Path(args.output)
+        if out_path.is_dir() or not out_path.resolve().parent.is_dir():
+            raise ConfigError(
+                "cannot write the report there (a directory, or its folder does not exist)",
+                file=str(out_path),
+                field="--output",
+            )
+    runs = bench.plan(quick=args.quick, workloads=args.workload)
+
+    def progress(res: dict) -> None:
+        if not args.json:
+            print(
+                f"  {res['workload']} hop {res['hop']} x{res['processes']}: {res['median_us']:.1f} us/window, "
+                f"speedup {res['speedup']:.1f}, max_rel_err {res['max_rel_err']:.1e}",
+                file=sys.stderr,
+            )
+
+    report = bench.run_suite(runs, quick=args.quick, progress=progress)
+    report["quick"] = bool(args.quick)
+    text = json.dumps(report, indent=1)
+    if out_path is not None:
+        out_path.write_text(text + "\n", encoding="utf-8")
+    if args.json:
+        print(text)
+    else:
+        print(bench.format_table(report))
+    return 0

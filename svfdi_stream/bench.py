@@ -1,0 +1,323 @@
+"""The per-window latency benchmark of :class:`svfdi_stream.engine.WindowSVD` (``svfdi bench``).
+
+Workloads (DESIGN: p channels, L block rows, K columns, r rank) W1-W3 run at hop 1 and hop 16, on one
+process and as two independent streams on two processes. Per run:
+
+- ``median_us``, ``p99_us``: wall time of one ``update`` call that completes one window (a block of
+  ``hop`` samples), i.e. the streaming latency including the Python wrapper;
+- ``batch_us``: the same engine fed large blocks, time per window (throughput view);
+- ``samples_per_s``: samples consumed per second in large blocks (summed over the processes);
+- ``baseline_median_us``: rebuilding the window's Hankel and ``numpy.linalg.svd(compute_uv=False)``,
+  ``svds_median_us``: the same with ``scipy.sparse.linalg.svds(k=r)``, both in the same processes;
+- ``speedup`` = baseline_median_us / median_us; ``max_rel_err``: max |σ̂_i - σ_i| / σ_1 over the checked
+  windows (``checked``), against that exact baseline; ``peak_rss_mb``: peak resident memory of a
+  measuring process.
+
+BLAS runs single-threaded (``OPENBLAS_NUM_THREADS=1``): on a few shared cores threaded BLAS is slower at
+these sizes, and two streams on two processes is the multi-core story. The signal is a plant-like output:
+r/2 + 1 lightly damped modes (the last one weaker, so σ_{r+1}, σ_{r+2} are signal too) with random mode
+shapes over the p channels, re-excited by random impulses, plus white measurement noise at 40 dB SNR.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import resource
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from svfdi_stream.errors import ConfigError
+
+__all__ = ["WORKLOADS", "Run", "machine_info", "run_suite", "workload_signal"]
+
+#: name -> (channels p, block rows L, columns K, rank r)
+WORKLOADS: dict[str, tuple[int, int, int, int]] = {
+    "W1": (3, 10, 100, 6),
+    "W2": (3, 32, 512, 8),
+    "W3": (16, 16, 1024, 10),
+}
+HOPS = (1, 16)
+KEYS = (
+    "workload", "p", "rows", "cols", "rank", "hop", "processes", "median_us", "p99_us", "baseline_median_us",
+    "speedup", "max_rel_err", "samples_per_s", "peak_rss_mb",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Run:
+    """One measurement: a workload at a hop on some processes, with how many windows to use."""
+
+    workload: str
+    hop: int
+    processes: int
+    windows: int  # latency windows (one update call each)
+    batch_windows: int  # windows of the throughput run
+    checked: int  # windows timed with the baseline and compared against it
+    svds: int  # windows timed with scipy.sparse.linalg.svds
+    seed: int = 0
+
+
+def workload_signal(
+    n: int, p: int, r: int, *, seed: int = 0, excitation_seed: int | None = None, snr_db: float = 40.0
+) -> np.ndarray:
+    """n samples (n × p) of r/2 + 1 lightly damped modes re-excited by random impulses, plus noise.
+
+    ``seed`` draws the plant (frequencies, damping ratios, mode shapes); ``excitation_seed`` (default: the
+    same) the impulses and the noise, so several blocks of one plant can be drawn.
+
+    Examples
+    --------
+    >>> workload_signal(500, 3, 6).shape
+    (500, 3)
+    """
+    rng = np.random.default_rng(seed)
+    n_modes = r // 2 + 1
+    freqs = np.sort(rng.uniform(0.02, 0.35, n_modes))  # cycles per sample
+    zetas = rng.uniform(0.005, 0.03, n_modes)
+    amps = np.ones(n_modes)
+    amps[-1] = 0.3
+    shapes = rng.standard_normal((n_modes, p))
+    if excitation_seed is not None:
+        rng = np.random.default_rng([seed, excitation_seed])
+    y = np.zeros((n, p))
+    for f, z, a, shape in zip(freqs, zetas, amps, shapes, strict=True):
+        w = 2.0 * np.pi * f
+        a1, a2 = 2.0 * np.exp(-z * w) * np.cos(w * np.sqrt(1.0 - z * z)), -np.exp(-2.0 * z * w)
+        u = np.zeros(n)
+        hits = rng.random(n) < 1.0 / 150.0  # an impulse every 150 samples on average
+        u[hits] = rng.standard_normal(int(hits.sum()))
+        x = _resonate(u, a1, a2)
+        x *= a / max(float(np.std(x)), 1e-300)
+        y += np.outer(x, shape)
+    noise = np.sqrt(np.mean(y * y)) * 10.0 ** (-snr_db / 20.0)
+    return y + noise * rng.standard_normal((n, p))
+
+
+def _resonate(u: np.ndarray, a1: float, a2: float) -> np.ndarray:
+    from scipy.signal import lfilter
+
+    return lfilter([1.0], [1.0, -a1, -a2], u)
+
+
+def _hankel(win: np.ndarray, L: int, K: int) -> np.ndarray:
+    """Rebuild of the pL × K block Hankel of one window (the baseline's first step)."""
+    p = win.shape[1]
+    v = np.lib.stride_tricks.sliding_window_view(win, K, axis=0)  # (L, p, K) views
+    return np.ascontiguousarray(v[:L]).reshape(p * L, K)
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def measure(run: Run, barrier: object | None = None) -> dict:
+    """Measure one process's share of a run (called in a worker process; see :func:`run_suite`)."""
+    from scipy.sparse.linalg import svds
+
+    from svfdi_stream.engine import WindowSVD
+
+    p, L, K, r = WORKLOADS[run.workload]
+    h = run.hop
+    N = L + K - 1
+    warm = 20
+    n_lat = run.windows
+    n = N - 1 + (warm + n_lat + run.batch_windows) * h
+    y = workload_signal(n, p, r, seed=run.seed)
+    eng = WindowSVD(channels=p, rows=L, cols=K, rank=r, hop=h)
+    pos = N - 1 + warm * h
+    eng.update(y[:pos])  # compile (or load the cache) and fill the first windows
+    if barrier is not None:
+        barrier.wait()
+    # ---- latency: one update call per window ----
+    lat = np.empty(n_lat)
+    sig = np.empty((n_lat, r))
+    clock = time.perf_counter_ns
+    for w in range(n_lat):
+        blk = y[pos : pos + h]
+        t0 = clock()
+        out = eng.update(blk)
+        lat[w] = clock() - t0
+        sig[w] = out[0]
+        pos += h
+    # ---- throughput: large blocks ----
+    n_b = run.batch_windows * h
+    step = max(h, 4096 - 4096 % h)
+    t0 = clock()
+    k = pos
+    while k < pos + n_b:
+        eng.update(y[k : min(k + step, pos + n_b)])
+        k += step
+    t_batch = (clock() - t0) * 1e-9
+    # ---- baseline (and the reference values) on evenly spread latency windows ----
+    idx = np.unique(np.linspace(0, n_lat - 1, max(1, run.checked)).astype(int))
+    base = np.empty(idx.size)
+    err = 0.0
+    for j, w in enumerate(idx):
+        end = N - 1 + (warm + w) * h
+        t1 = clock()
+        s = np.linalg.svd(_hankel(y[end - N + 1 : end + 1], L, K), compute_uv=False)
+        base[j] = clock() - t1
+        err = max(err, float(np.max(np.abs(sig[w] - s[:r])) / s[0]))
+    sv = np.empty(max(1, run.svds))
+    for j in range(sv.size):
+        end = N - 1 + (warm + int(idx[j % idx.size])) * h
+        t1 = clock()
+        svds(_hankel(y[end - N + 1 : end + 1], L, K), k=r, return_singular_vectors=False, random_state=0)
+        sv[j] = clock() - t1
+    st = eng.state
+    return {
+        "lat_ns": lat,
+        "batch_s": t_batch,
+        "batch_samples": n_b,
+        "base_ns": base,
+        "svds_ns": sv,
+        "max_rel_err": err,
+        "checked": int(idx.size),
+        "peak_rss_mb": _peak_rss_mb(),
+        "fallbacks": st.fallbacks,
+        "iterations": st.iterations,
+        "windows_total": st.windows,
+    }
+
+
+def _combine(run: Run, parts: list[dict]) -> dict:
+    p, L, K, r = WORKLOADS[run.workload]
+    lat = np.concatenate([d["lat_ns"] for d in parts]) / 1e3
+    base = np.concatenate([d["base_ns"] for d in parts]) / 1e3
+    sv = np.concatenate([d["svds_ns"] for d in parts]) / 1e3
+    med = float(np.median(lat))
+    base_med = float(np.median(base))
+    batch_us = float(np.mean([d["batch_s"] / (d["batch_samples"] / run.hop) for d in parts])) * 1e6
+    windows = sum(d["windows_total"] for d in parts)
+    return {
+        "workload": run.workload, "p": p, "rows": L, "cols": K, "rank": r, "hop": run.hop,
+        "processes": run.processes,
+        "median_us": round(med, 2), "p99_us": round(float(np.percentile(lat, 99)), 2),
+        "baseline_median_us": round(base_med, 1), "speedup": round(base_med / med, 2),
+        "max_rel_err": float(max(d["max_rel_err"] for d in parts)),
+        "samples_per_s": round(sum(d["batch_samples"] / d["batch_s"] for d in parts), 1),
+        "peak_rss_mb": round(max(d["peak_rss_mb"] for d in parts), 1),
+        "batch_us": round(batch_us, 2), "batch_speedup": round(base_med / batch_us, 2),
+        "svds_median_us": round(float(np.median(sv)), 1),
+        "checked": sum(d["checked"] for d in parts), "hankel_rows": p * L,
+        "fallback_share": round(sum(d["fallbacks"] for d in parts) / max(windows, 1), 4),
+        "steps_per_window": round(sum(d["iterations"] for d in parts) / max(windows, 1), 3),
+    }  # fmt: skip
+
+
+def plan(*, quick: bool, workloads: list[str] | None = None) -> list[Run]:
+    """The runs of the suite (``quick``: a few-second smoke run with the same shape)."""
+    names = list(WORKLOADS) if workloads is None else workloads
+    for name in names:
+        if name not in WORKLOADS:
+            raise ConfigError(f"unknown workload {name!r} (known: {', '.join(WORKLOADS)})", field="workload")
+    # latency windows, batch windows, checked windows, svds windows
+    sizes = {
+        "W1": (30, 200, 10, 3) if quick else (3000, 20000, 1000, 50),
+        "W2": (20, 100, 4, 2) if quick else (2000, 5000, 200, 20),
+        "W3": (6, 20, 2, 1) if quick else (1000, 2000, 40, 8),
+    }
+    runs = []
+    for name in names:
+        nl, nb, nc, ns = sizes[name]
+        for hop in HOPS:
+            for procs in (1, 2):
+                runs.append(Run(name, hop, procs, nl, nb, nc, ns))
+    return runs
+
+
+def machine_info() -> dict:
+    """Where the numbers were taken: CPU, cores, load, library versions, BLAS threading."""
+    import numba
+    import scipy
+
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "numba": numba.__version__,
+        "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "default"),
+        "loadavg": [round(x, 2) for x in os.getloadavg()],
+        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+def run_suite(runs: list[Run], *, quick: bool = False, progress: object | None = None) -> dict:
+    """Run the measurements in spawned worker processes (fresh ones per run unless ``quick``).
+
+    Returns ``{"machine": {...}, "results": [...]}`` with one result per run, in order.
+    """
+    import multiprocessing as mp
+
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"  # inherited by the spawned workers before numpy loads
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    ctx = mp.get_context("spawn")
+    machine = machine_info()
+    results = []
+    pool = ctx.Pool(2) if quick else None
+    manager = ctx.Manager()
+    try:
+        for run in runs:
+            own = pool is None
+            workers = ctx.Pool(run.processes, maxtasksperchild=1) if own else pool
+            try:
+                barrier = manager.Barrier(run.processes) if run.processes > 1 else None
+                jobs = [workers.apply_async(measure, (run, barrier)) for _ in range(run.processes)]
+                parts = [j.get() for j in jobs]
+            finally:
+                if own:
+                    workers.close()
+                    workers.join()
+            res = _combine(run, parts)
+            results.append(res)
+            if progress is not None:
+                progress(res)
+    finally:
+        manager.shutdown()
+        if pool is not None:
+            pool.close()
+            pool.join()
+    _add_ratios(results)
+    machine["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
+    return {"machine": machine, "results": results}
+
+
+def _add_ratios(results: list[dict]) -> None:
+    """``throughput_ratio``: samples/s of the 2-process run over the 1-process run of the same workload/hop."""
+    one = {(d["workload"], d["hop"]): d["samples_per_s"] for d in results if d["processes"] == 1}
+    for d in results:
+        ref = one.get((d["workload"], d["hop"]))
+        d["throughput_ratio"] = round(d["samples_per_s"] / ref, 3) if ref else None
+
+
+def format_table(report: dict) -> str:
+    """The results as a fixed-width text table."""
+    head = (
+        f"{'wl':3} {'hop':>3} {'proc':>4} {'median_us':>10} {'p99_us':>9} {'base_us':>9} {'speedup':>8} "
+        f"{'batch_x':>8} {'svds_us':>9} {'max_rel_err':>11} {'samples/s':>11} {'x1proc':>6} {'rss_MB':>7}"
+    )
+    lines = [head]
+    for d in report["results"]:
+        ratio = d.get("throughput_ratio")
+        lines.append(
+            f"{d['workload']:3} {d['hop']:>3} {d['processes']:>4} {d['median_us']:>10.1f} {d['p99_us']:>9.1f} "
+            f"{d['baseline_median_us']:>9.0f} {d['speedup']:>8.1f} {d['batch_speedup']:>8.1f} "
+            f"{d['svds_median_us']:>9.0f} {d['max_rel_err']:>11.1e} {d['samples_per_s']:>11.0f} "
+            f"{(ratio if ratio is not None else float('nan')):>6.2f} {d['peak_rss_mb']:>7.0f}"
+        )
+    return "\n".join(lines)
