@@ -346,6 +346,17 @@ def test_pipe_idle_timeout(tmp_path):
     assert len(t) == 2 * 5 * 10
 
 
+def test_a_quiet_input_says_it_is_still_waiting():
+    """Never a silent hang: one notice per quiet spell, before (and without) any idle timeout."""
+    r, w = os.pipe()
+    notices: list[float] = []
+    src = PipeInput(r, idle_timeout_s=0.6, on_idle=notices.append, notice_s=0.2)
+    assert src.read(1) == b"" and src.ended == "idle"
+    assert len(notices) == 1 and notices[0] >= 0.2
+    os.close(w)
+    os.close(r)
+
+
 def test_pipe_input_without_descriptor_and_empty_stream():
     src = PipeInput(io.BytesIO(b"abc"))
     assert src.read(2) == b"ab" and src.read(5) == b"c" and src.ended == "eof"

@@ -26,8 +26,6 @@ from typing import Any
 
 from svfdi_stream.commands.replay import add_common_monitor_arguments, add_rerun_options, format_summary
 
-IDLE_NOTICE_S = 10.0
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from svfdi_stream.foxglove_sink import add_foxglove_arguments
