@@ -121,12 +121,13 @@ def _factors(plant: Plant, values: dict[str, float] | None, outputs: Sequence[in
     C = ss.C[list(outputs)]
     p, n = C.shape
     b = Bd.sum(axis=1) / DT
-    O, G = np.empty((ROWS, p, n)), np.empty((ROWS, n))
-    CA, x = C, b
-    for k in range(ROWS):
-        O[k], G[k] = CA, x
-        CA, x = CA @ Ad, Ad @ x
-    corner = C @ np.linalg.matrix_power(Ad, 2 * ROWS - 2) @ b  # Y_1001, zeroed in the recipe
+    # Ad^k = W Λ^k W⁻¹ (distinct eigenvalues): every power at once, back in real coordinates
+    lam, W = np.linalg.eig(Ad)
+    Winv = np.linalg.inv(W)
+    powers = lam[None, :] ** np.arange(ROWS)[:, None]  # (501, n)
+    O = np.real(((C @ W)[None, :, :] * powers[:, None, :]) @ Winv)  # C Ad^k: (501, p, n)
+    G = np.real((powers * (Winv @ b)[None, :]) @ W.T)  # Ad^k b: (501, n)
+    corner = np.real((C @ W) @ (lam ** (2 * ROWS - 2) * (Winv @ b)))  # Y_1001, zeroed in the recipe
     F = np.zeros((ROWS * p, n + 1))
     F[:, :n] = O.reshape(ROWS * p, n)
     F[-p:, n] = corner
@@ -316,6 +317,11 @@ def isolability(S: np.ndarray, cov: np.ndarray, z: float = 3.0) -> dict[str, np.
 
 OUTPUT_SETS = {"q1": (0,), "q1-q3": (0, 1, 2)}
 TABLE6_THRESHOLD = 0.95  # inside the interval that turns the printed Table 5 into the printed Table 6
+# Other one-at-a-time drift designs, compared with the printed Table 5 (the generated one is ±10 %).
+OTHER_DESIGNS = {"-1 %..+1 % (11 points)": np.linspace(-0.01, 0.01, 11),
+                 "-50 %..+50 % (11 points)": np.linspace(-0.5, 0.5, 11),
+                 "-90 %..0 (10 points)": np.linspace(-0.9, 0.0, 10),
+                 "-95 %..-1 % (10 points)": np.linspace(-0.95, -0.01, 10)}
 
 
 def _c(z: complex) -> list[float]:
@@ -386,13 +392,23 @@ def tables_5_6(threshold: float = TABLE6_THRESHOLD) -> list[dict[str, Any]]:
         bests[name] = {"threshold": t, "cells_agreeing": agree}
     per_plant = {n: threshold_interval(TABLE5[n], TABLE6[n]) for n in PLANTS}
     both = threshold_interval(printed5, printed6)
+    designs = {}
+    for label, drifts in OTHER_DESIGNS.items():
+        designs[label] = {}
+        for name in PLANTS:
+            err = np.abs(correlation_table(get_plant(name), drifts=drifts)[0] - np.array(TABLE5[name]))
+            rows_close = [p for p, e in zip(PARAMETERS, err.max(axis=1), strict=True) if e < 0.01]
+            designs[label][name] = {"mean_abs_err": float(err.mean()), "max_abs_err": float(err.max()),
+                                    "cells_within_0.01": float(np.mean(err < 0.01)), "rows_within_0.01": rows_close}
     method = ("one parameter at a time drifted over -10 %..+10 % (11 points), Table-4 recipe σ1..σ6 at each; "
               "|corr(drift, σ_i)| per cell (0 for a σ that does not move), min-max normalised per row")
     return [
         {"table": "5", "title": "normalised correlation coefficients (rows: parameters, columns: SV1..SV6)",
-         "method": method, "closeness": close, "rows": t5_rows,
+         "method": method, "closeness": close, "other_designs": designs, "rows": t5_rows,
          "note": ("the printed table cannot be regenerated exactly: the paper does not say how its regression "
-                  "data were made. With the Table-4 recipe q1 sees only mass 1 in Example I, so m2..k3 move no "
+                  "data were made; of the one-at-a-time designs tried, wide downward drifts come closest "
+                  "(other_designs), and only the coupled d3 and k3 rows come within 0.01. With the Table-4 "
+                  "recipe q1 sees only mass 1 in Example I, so m2..k3 move no "
                   "singular value; the printed rows for them repeat one value over SV1..SV3 (what a σ that "
                   "does not move gives) and their SV4..SV6 entries are correlations of numerical zeros")},
         {"table": "6", "title": f"structural sensitivity: Table 5 >= {threshold:g}", "threshold": threshold,

@@ -174,6 +174,10 @@ def test_paper_command_json(paper_json):
     assert tables["2"]["match"] and tables["3"]["match"] and tables["4"]["match"]
     assert tables["3"]["rows"][0]["printed"] == [-0.03, 3.9999]
     assert any("K33 = 2 k3" in n for n in doc["notes"])
+    # wide downward drifts come closer to the printed Table 5 than the local ±10 % design, yet not to it
+    wide = tables["5"]["other_designs"]["-95 %..-1 % (10 points)"]["paper-coupled"]
+    assert wide["mean_abs_err"] < 0.5 * tables["5"]["closeness"]["paper-coupled"]["mean_abs_err"]
+    assert wide["max_abs_err"] > 0.1 and "d3" in wide["rows_within_0.01"]
     configs = {(c["plant"], c["outputs"]): c for c in tables["isolability"]["configs"]}
     assert len(configs) == 4
     assert configs["paper-uncoupled", "q1"]["invisible"] == ["m2", "d2", "k2", "m3", "d3", "k3"]

@@ -74,6 +74,11 @@ def format_text(doc: dict[str, Any]) -> str:
                 for name, c in t["closeness"].items():
                     out.append(f"  {name}: mean |diff| {c['mean_abs_err']:.3f}, max {c['max_abs_err']:.3f}; "
                                f"binarised at 0.95, {100 * c['table6_cells_agreeing']:.0f} % of Table 6 cells agree")
+                out.append("  other drift designs (mean |diff|, max, cells within 0.01, rows within 0.01):")
+                for label, per in t["other_designs"].items():
+                    out.append(f"    {label:26s} " + "; ".join(
+                        f"{n} {c['mean_abs_err']:.3f}, {c['max_abs_err']:.3f}, {100 * c['cells_within_0.01']:.0f} %, "
+                        f"{' '.join(c['rows_within_0.01']) or '-'}" for n, c in per.items()))
             else:
                 iv = t["printed_threshold_interval"]
                 out.append("  thresholds turning the printed Table 5 into the printed Table 6: "
