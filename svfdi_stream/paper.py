@@ -416,8 +416,19 @@ def tables_5_6(threshold: float = TABLE6_THRESHOLD) -> list[dict[str, Any]]:
                                         "both": list(both) if both else None},
          "reproduces_printed": bool(both and both[0] < threshold <= both[1]),
          "computed_best_threshold": bests, "rows": t6_rows,
+         "identical_rows": {n: {"printed": [list(tw) for tw in binary_twins(TABLE6[n])],
+                                "computed": [list(tw) for tw in binary_twins(
+                                    [r["computed"] for r in t6_rows if r["label"].startswith(n + " ")])]}
+                            for n in PLANTS},
          "note": "interval (lo, hi]: every threshold in it turns the printed Table 5 into the printed Table 6"},
     ]
+
+
+def binary_twins(T6: Sequence[Sequence[int]], parameters: Sequence[str] = PARAMETERS) -> list[tuple[str, str]]:
+    """Pairs of parameters whose binary rows are identical: a binary table cannot tell them apart."""
+    rows = [tuple(int(v) for v in r) for r in T6]
+    return [(parameters[a], parameters[b]) for a in range(len(rows)) for b in range(a + 1, len(rows))
+            if rows[a] == rows[b] and any(rows[a])]
 
 
 def isolability_table(*, runs: int = 200, snr_db: float = 40.0, seed: int = 0, z: float = 3.0,
@@ -452,7 +463,9 @@ def isolability_table(*, runs: int = 200, snr_db: float = 40.0, seed: int = 0, z
                 "angle_deg": [[_num(v) for v in r] for r in iso["angle_deg"]],
                 "isolate": [[_num(v) for v in r] for r in iso["isolate"]],
                 "hard_pairs": hard})
-            for a, b in ((focus[i], focus[j]) for i in range(len(focus)) for j in range(i + 1, len(focus))):
+            pairs = [(focus[i], focus[j]) for i in range(len(focus)) for j in range(i + 1, len(focus))]
+            pairs += [tw for tw in binary_twins(TABLE6[name]) if tw not in pairs]
+            for a, b in pairs:
                 i, j = idx[a], idx[b]
                 rows.append(_row(f"{name} {out_name} {a}~{b}", None, {
                     "angle_deg": _num(iso["angle_deg"][i, j]),
@@ -467,7 +480,8 @@ def isolability_table(*, runs: int = 200, snr_db: float = 40.0, seed: int = 0, z
                    f"φ = angle between the lines s_j, s_k in the metric Σ_σ^-1; detect = {z:g}/‖s_j‖, "
                    f"isolate = {z:g}/(‖s_j‖ sin φ), relative drifts from one 10 s impulse response"),
         "configs": configs, "rows": rows,
-        "note": ("Table 6 gives d1, d2, d3 of Example I identical rows. With the Table-4 data (q1 only) d2 and "
+        "note": ("Rows: the dampers, and every pair with identical printed Table 6 rows (Example II: k2 and "
+                 "d3). Table 6 gives d1, d2, d3 of Example I identical rows. With the Table-4 data (q1 only) d2 and "
                  "d3 move no singular value at all: no method on these data can detect them, let alone "
                  "isolate them. With all three outputs stacked their sensitivity directions are nearly "
                  "orthogonal in the noise metric, so each is isolated from the others as soon as it is "

@@ -95,6 +95,9 @@ def test_printed_table6_is_printed_table5_at_a_threshold_and_the_search_finds_it
     assert paper.TABLE5["paper-uncoupled"][5] == [0.0295, 0.0295, 0.0295, 1, 0, 0.7824]
     t6 = paper.TABLE6["paper-uncoupled"]
     assert t6[1] == t6[4] == t6[7] == [1, 1, 1, 0, 0, 0]  # d1, d2, d3
+    # what the binary table cannot isolate
+    assert paper.binary_twins(paper.TABLE6["paper-uncoupled"]) == [("d1", "d2"), ("d1", "d3"), ("d2", "d3")]
+    assert paper.binary_twins(paper.TABLE6["paper-coupled"]) == [("k2", "d3")]
     # no threshold separates a marked cell below an unmarked one
     assert paper.threshold_interval([[0.2, 0.8]], [[1, 0]]) is None
     t, agree = paper.best_threshold([[0.2, 0.8, 0.9]], [[1, 0, 1]])
@@ -182,6 +185,9 @@ def test_paper_command_json(paper_json):
     assert len(configs) == 4
     assert configs["paper-uncoupled", "q1"]["invisible"] == ["m2", "d2", "k2", "m3", "d3", "k3"]
     assert configs["paper-uncoupled", "q1"]["sigma_used"] == 2  # σ3 (0.135) sits at the 40 dB noise floor
+    labels = [r["label"] for r in tables["isolability"]["rows"]]
+    assert "paper-coupled q1-q3 k2~d3" in labels and "paper-uncoupled q1-q3 d2~d3" in labels
+    assert tables["6"]["identical_rows"]["paper-coupled"]["printed"] == [["k2", "d3"]]
 
 
 def test_paper_command_text(paper_json, capsys):

@@ -84,6 +84,10 @@ def format_text(doc: dict[str, Any]) -> str:
                 out.append("  thresholds turning the printed Table 5 into the printed Table 6: "
                            + ", ".join(f"{n} ({v[0]:.4f}, {v[1]:.4f}]" for n, v in iv.items() if v)
                            + f"; {t['threshold']:g} {'does' if t['reproduces_printed'] else 'does not'}")
+                for name, tw in t["identical_rows"].items():
+                    out.append(f"  identical rows (a binary table cannot isolate them), {name}: printed "
+                               + (", ".join("~".join(x) for x in tw["printed"]) or "none") + "; computed "
+                               + (", ".join("~".join(x) for x in tw["computed"]) or "none"))
                 for name, b in t["computed_best_threshold"].items():
                     out.append(f"  computed Table 5 of {name}: best threshold {b['threshold']:.4f} agrees on "
                                f"{100 * b['cells_agreeing']:.0f} % of the printed Table 6 cells")
