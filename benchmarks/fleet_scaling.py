@@ -5,17 +5,17 @@ Run from the repository root::
     python benchmarks/fleet_scaling.py                # 20 recordings of 30 min, results in benchmarks/results/
     python benchmarks/fleet_scaling.py --quick        # smoke run: 4 short recordings, nothing written
 
-What is measured (wall clock, median of ``--repeat`` runs, clusters started and warmed up beforehand so
-start-up and compilation are not counted):
+What is measured (wall clock, ``--repeat`` rounds of the three runs side by side, clusters started and warmed up
+beforehand so start-up and compilation are not counted):
 
-- ``sequential_s``: ``replay_file`` on each recording in turn in this process, writing the same output
+- ``sequential``: ``replay_file`` on each recording in turn in this process, writing the same output
   MCAPs (what a loop of ``svfdi replay -o`` costs without the interpreter start-ups);
-- ``fleet_s[n]``: ``replay_many`` of the same recordings, with outputs, on a local cluster of n workers
+- ``1``, ``2``: ``replay_many`` of the same recordings, with outputs, on a local cluster of n workers
   (each run connects a client to the warm cluster: that is counted);
-- ``speedup``: ``fleet_s[1] / fleet_s[2]``;
+- ``speedup``: the median over the rounds of time(1 worker) / time(2 workers);
 - ``overhead_per_file_ms``: the scheduler's round trip per task, from ``replay_many`` of a replay function
   that does nothing (submit, signature dependency, result back, bookkeeping), on 2 workers; and
-  ``(fleet_s[1] - sequential_s) / files``, the same cost seen beside real replays;
+  (time(1 worker) - time(sequential)) / files, the same cost seen beside real replays;
 - ``identical_to_sequential``: every fleet summary equals the sequential one, and every output MCAP holds
   the same windows (bit for bit), alarms and events; the script exits 1 when they differ.
 
@@ -79,16 +79,10 @@ def _warm(path: str, signature: str) -> float:
     return time.perf_counter() - t0
 
 
-def time_sequential(paths: list[str], signature_path: str, outdir: Path) -> tuple[float, list[float], list[dict]]:
+def run_sequential(paths: list[str], signature, outputs: list[str]) -> tuple[float, list[float], list[dict]]:
     """``replay_file`` on each recording in turn, in this process, writing the same outputs as the fleet."""
-    from svfdi_stream import fleet
     from svfdi_stream.replay import replay_file
-    from svfdi_stream.signature import Signature
 
-    signature = Signature.load(signature_path)
-    outputs = fleet.output_names(paths, outdir.resolve())
-    outdir.mkdir(parents=True, exist_ok=True)
-    replay_file(paths[0], signature)  # warm-up
     per_file, summaries = [], []
     t0 = time.perf_counter()
     for p, out in zip(paths, outputs, strict=True):
@@ -98,20 +92,65 @@ def time_sequential(paths: list[str], signature_path: str, outdir: Path) -> tupl
     return time.perf_counter() - t0, per_file, summaries
 
 
-def time_fleet(paths: list[str], signature_path: str, workers: int, repeat: int, outdir: Path) -> dict:
+def _cpu_s() -> float:
+    """CPU seconds (user + system) this process has used so far."""
+    t = os.times()
+    return t.user + t.system
+
+
+def run_fleet(client, paths: list[str], signature_path: str, outdir: Path) -> tuple[float, float, dict]:
+    """Wall seconds, CPU seconds (workers and this client together) and the report of one fleet run."""
     from svfdi_stream import fleet
 
-    with fleet.connect(workers=workers) as client:
-        client.run(_warm, paths[0], signature_path)
-        address = client.scheduler.address
-        runs = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            report = fleet.replay_many(paths, signature_path, scheduler=address, outdir=outdir)
-            runs.append(time.perf_counter() - t0)
-            if fleet.failed(report):
-                raise SystemExit(f"fleet run failed: {fleet.failed(report)[0]['error']}")
-        return {"runs_s": runs, "median_s": statistics.median(runs), "report": report}
+    before = sum(client.run(_cpu_s).values()) + _cpu_s()
+    t0 = time.perf_counter()
+    report = fleet.replay_many(paths, signature_path, scheduler=client.scheduler.address, outdir=outdir)
+    seconds = time.perf_counter() - t0
+    cpu = sum(client.run(_cpu_s).values()) + _cpu_s() - before
+    if fleet.failed(report):
+        raise SystemExit(f"fleet run failed: {fleet.failed(report)[0]['error']}")
+    return seconds, cpu, report
+
+
+def measure(paths: list[str], signature_path: str, folder: Path, repeat: int) -> dict:
+    """Rounds of (sequential, 1 worker, 2 workers), the order rotated each round, both clusters kept warm.
+
+    The machine is shared, so its load moves between runs: the runs of one round are side by side, and the
+    speed-up is the median of the per-round ratios.
+    """
+    from svfdi_stream import fleet
+    from svfdi_stream.signature import Signature
+
+    signature = Signature.load(signature_path)
+    seq_out = folder / "sequential"
+    seq_out.mkdir(parents=True, exist_ok=True)
+    outputs = fleet.output_names(paths, seq_out.resolve())
+    run_sequential(paths[:1], signature, outputs[:1])  # warm-up
+    times: dict[str, list[float]] = {"sequential": [], "1": [], "2": []}
+    cpu_s: dict[str, list[float]] = {"sequential": [], "1": [], "2": []}
+    per_file: list[list[float]] = []
+    with fleet.connect(workers=1) as one, fleet.connect(workers=2) as two:
+        clusters = {"1": one, "2": two}
+        for c in clusters.values():
+            c.run(_warm, paths[0], signature_path)
+        reports: dict[str, dict] = {}
+        for r in range(repeat):
+            order = ["sequential", "1", "2"]
+            order = order[r % 3:] + order[:r % 3]
+            for name in order:
+                if name == "sequential":
+                    c0 = _cpu_s()
+                    seconds, files, summaries = run_sequential(paths, signature, outputs)
+                    cpu = _cpu_s() - c0
+                    per_file.append(files)
+                else:
+                    seconds, cpu, reports[name] = run_fleet(clusters[name], paths, signature_path,
+                                                            folder / f"out{name}")
+                times[name].append(seconds)
+                cpu_s[name].append(cpu)
+            print(f"round {r + 1}/{repeat}: " + ", ".join(f"{k} {v[-1]:.2f} s" for k, v in times.items())
+                  + f"; load {os.getloadavg()[0]:.1f}", file=sys.stderr)
+    return {"times": times, "cpu_s": cpu_s, "per_file": per_file, "summaries": summaries, "reports": reports}
 
 
 def _output_content(path: str) -> tuple:
@@ -180,30 +219,37 @@ def _machine() -> dict:
 
 
 def markdown(result: dict) -> str:
-    f1, f2 = result["fleet"]["1"], result["fleet"]["2"]
+    med, files = result["median_s"], result["files"]
     o = result["overhead"]
     c = result["identical_to_sequential"]["2"]
+    rows = [("sequential `replay_file`, one process", "sequential"), ("`replay_many`, 1 worker", "1"),
+            ("`replay_many`, 2 workers", "2")]
     lines = [
         "# Fleet replay scaling",
         "",
         f"`{result['command']}` on {result['machine']['cpus']} CPUs ({result['machine']['cpu_model']}), "
-        f"dask {result['machine']['dask']}.",
-        f"{result['files']} chain4 recordings of {result['duration_s']:g} s at 100 Hz, "
-        f"{result['samples'] / 1e6:.1f} M samples in all "
-        f"(half with a k2 drop), outputs written; median of {result['repeat']} runs, warm clusters.",
+        f"dask {result['machine']['dask']}, a machine shared with other work.",
+        f"{files} chain4 recordings of {result['duration_s']:g} s at 100 Hz, "
+        f"{result['samples'] / 1e6:.1f} M samples in all (every other one with a k2 drop), outputs written; "
+        f"{result['repeat']} rounds of the three runs side by side (order rotated), warm clusters.",
         "",
-        "| run | wall time (s) | per file (s) |",
-        "|---|---:|---:|",
-        f"| sequential `replay_file`, one process | {result['sequential_s']:.2f} | "
-        f"{result['sequential_s'] / result['files']:.3f} |",
-        f"| `replay_many`, 1 worker | {f1['median_s']:.2f} | {f1['median_s'] / result['files']:.3f} |",
-        f"| `replay_many`, 2 workers | {f2['median_s']:.2f} | {f2['median_s'] / result['files']:.3f} |",
+        "| run | median wall time (s) | per file (s) | CPU time (s) | cores busy | all runs, wall (s) |",
+        "|---|---:|---:|---:|---:|---|",
+        *(f"| {label} | {med[k]:.2f} | {med[k] / files:.3f} | {result['median_cpu_s'][k]:.2f} | "
+          f"{result['cores_busy'][k]:.2f} | " + ", ".join(f"{t:.2f}" for t in result["runs_s"][k]) + " |"
+          for label, k in rows),
         "",
-        f"**Speed-up 2 vs 1 workers: {result['speedup']:.2f}x** (target >= 1.7x).",
+        "CPU time: user + system of the worker processes and the client together (of this process for the "
+        "sequential loop); cores busy: CPU time / wall time. On a machine with other work running, 2 workers "
+        "get fewer than 2 cores and the wall-time speed-up shows it; the CPU time shows what the fleet costs.",
+        "",
+        f"**Speed-up 2 vs 1 workers: {result['speedup']:.2f}x** (median of the per-round ratios; target >= 1.7x); "
+        f"2 workers vs the sequential loop: {result['speedup_vs_sequential']:.2f}x.",
         "",
         f"Scheduler overhead per file: {o['per_file_ms']:.1f} ms per task with a replay that does nothing "
-        f"({o['tasks']} tasks, 2 workers, signature of {o['signature_pickled_bytes']} bytes shipped with each); "
-        f"{result['overhead_vs_sequential_ms']:.1f} ms per file between 1 worker and the in-process loop.",
+        f"({o['tasks']} tasks, 2 workers, the signature of {o['signature_pickled_bytes'] / 1e6:.1f} MB pickled "
+        f"shipped once to each worker); {result['overhead_vs_sequential_ms']:.1f} ms per file between 1 worker "
+        "and the in-process loop (median of the rounds).",
         "",
         "Results identical to the sequential replay (every summary, and every output MCAP's windows, alarms "
         "and events): " + ", ".join(f"{n} worker(s) {'yes' if c['identical'] else 'NO'}"
@@ -220,13 +266,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--files", type=int, default=20)
     parser.add_argument("--duration", type=float, default=1800.0, help="seconds per recording")
     parser.add_argument("--nominal", type=float, default=1200.0, help="seconds of nominal data for the signature")
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--repeat", type=int, default=5, help="rounds of the three runs")
     parser.add_argument("--quick", action="store_true", help="smoke run: 4 short recordings, nothing written")
     parser.add_argument("-o", "--output", default=str(RESULTS / "fleet_scaling"),
                         help="results path without suffix (.json and .md are written)")
     args = parser.parse_args(argv)
     if args.quick:
-        args.files, args.duration, args.nominal, args.repeat = 4, 60.0, 300.0, 1
+        args.files, args.duration, args.nominal, args.repeat = 4, 60.0, 300.0, 2
     command = "python benchmarks/fleet_scaling.py" + (" --quick" if args.quick else "")
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         folder = Path(tmp)
@@ -234,11 +280,13 @@ def main(argv: list[str] | None = None) -> int:
         paths, signature = make_recordings(folder, files=args.files, duration_s=args.duration,
                                            nominal_s=args.nominal)
         print(f"{args.files} recordings and a signature made in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-        sequential_s, per_file, summaries = time_sequential(paths, signature, folder / "sequential")
-        fleet_runs = {str(n): time_fleet(paths, signature, n, args.repeat, folder / f"out{n}") for n in (1, 2)}
-        checks = {n: compare(summaries, run.pop("report")) for n, run in fleet_runs.items()}
+        m = measure(paths, signature, folder, args.repeat)
+        summaries = m["summaries"]
+        checks = {n: compare(summaries, report) for n, report in m["reports"].items()}
         overhead = time_overhead(signature, 50 if args.quick else 400, args.repeat)
         samples = sum(s["samples"] for s in summaries)
+    times = m["times"]
+    med = {k: statistics.median(v) for k, v in times.items()}
     result = {
         "command": command,
         "machine": _machine(),
@@ -247,14 +295,20 @@ def main(argv: list[str] | None = None) -> int:
         "duration_s": args.duration,
         "samples": samples,
         "repeat": args.repeat,
-        "sequential_s": sequential_s,
-        "sequential_per_file_s": per_file,
-        "fleet": fleet_runs,
-        "speedup": fleet_runs["1"]["median_s"] / fleet_runs["2"]["median_s"],
-        "speedup_vs_sequential": sequential_s / fleet_runs["2"]["median_s"],
+        "runs_s": times,
+        "median_s": med,
+        "cpu_s": m["cpu_s"],
+        "median_cpu_s": {k: statistics.median(v) for k, v in m["cpu_s"].items()},
+        "cores_busy": {k: statistics.median(c / t for c, t in zip(m["cpu_s"][k], v, strict=True))
+                       for k, v in times.items()},
+        "sequential_per_file_s": m["per_file"],
+        "speedup": statistics.median(a / b for a, b in zip(times["1"], times["2"], strict=True)),
+        "speedup_vs_sequential": statistics.median(a / b for a, b in zip(times["sequential"], times["2"],
+                                                                         strict=True)),
         "overhead": overhead,
-        "overhead_vs_sequential_ms": 1e3 * (fleet_runs["1"]["median_s"] - sequential_s) / args.files,
-        "identical_to_sequential": {n: c for n, c in checks.items()},
+        "overhead_vs_sequential_ms": 1e3 * statistics.median(
+            a - b for a, b in zip(times["1"], times["sequential"], strict=True)) / args.files,
+        "identical_to_sequential": checks,
     }
     print(markdown(result))
     if not all(c["identical"] for c in checks.values()):
