@@ -110,6 +110,52 @@ def _timestamps(t_ns: np.ndarray) -> np.ndarray:
     return np.asarray(t_ns, dtype=np.int64).astype("datetime64[ns]")
 
 
+class _ArrowBatch:
+    """A ready Arrow array as a component batch (what ``ComponentColumn`` partitions)."""
+
+    def __init__(self, array) -> None:
+        self._array = array
+
+    def as_arrow_array(self):
+        return self._array
+
+
+def _bar_chart_column(rr, scores: np.ndarray):
+    """A ``BarChart:values`` column of n 1-D tensors (one per row of ``scores``, (n, q) float64).
+
+    The Python SDK builds tensors one at a time (``TensorDataBatch`` refuses batches), so the Arrow array
+    is assembled here in the layout of a one-row ``BarChart`` (shape, names, a dense union buffer whose F64
+    member holds the values); checked against row-by-row logging in the tests.
+    """
+    import pyarrow as pa
+
+    n, q = scores.shape
+    template = rr.BarChart(np.zeros(q)).values
+    (described,) = rr.BarChart(np.zeros(q)).as_component_batches()
+    struct_type = template.as_arrow_array().type
+    union_type = struct_type.field("buffer").type
+    f64 = union_type.type_codes[[union_type.field(i).name for i in range(union_type.num_fields)].index("F64")]
+    row_offsets = pa.array(np.arange(0, (n + 1) * q, q, dtype=np.int32))
+    children = []
+    for i in range(union_type.num_fields):
+        f = union_type.field(i)
+        if union_type.type_codes[i] == f64:
+            children.append(pa.ListArray.from_arrays(row_offsets, pa.array(scores.reshape(-1), pa.float64()),
+                                                     type=f.type))
+        else:
+            children.append(pa.array([], type=f.type))
+    type_ids = pa.py_buffer(np.full(n, f64, np.int8).tobytes())
+    value_offsets = pa.py_buffer(np.arange(n, dtype=np.int32).tobytes())
+    buffer = pa.Array.from_buffers(union_type, n, [None, type_ids, value_offsets], children=children)
+    shape = pa.ListArray.from_arrays(pa.array(np.arange(n + 1, dtype=np.int32)), pa.array(np.full(n, q, np.uint64)),
+                                     type=struct_type.field("shape").type)
+    names = pa.nulls(n, struct_type.field("names").type)
+    array = pa.StructArray.from_arrays([shape, names, buffer], fields=list(struct_type))
+    if array.type != struct_type:
+        raise TypeError(f"bar chart column type {array.type} differs from the SDK's {struct_type}")
+    return rr.ComponentColumn(described.component_descriptor(), _ArrowBatch(array))
+
+
 def _format_isolation(isolation: Sequence, top: int = 4) -> str:
     """The best ``top`` hypotheses, best first (the bar chart shows every parameter's score)."""
     if not isolation:
@@ -505,10 +551,26 @@ class RerunSink:
         )
         for path, values in series:
             self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values), strict=True)
-        # BarChart values are tensors, which send_columns does not partition in 0.41: log them row by row.
-        for b in batches:
-            if b.scores is not None:
-                self._log_scores(b.t_ns, b.index, np.asarray(b.scores, np.float64))
+        with_scores = [b for b in batches if b.scores is not None]
+        if with_scores:
+            scores = cat([np.asarray(b.scores, np.float64) for b in with_scores])
+            keep = np.isfinite(scores).any(axis=1)
+            if keep.any():
+                t_s = cat([b.t_ns for b in with_scores])[keep]
+                i_s = cat([b.index for b in with_scores]).astype(np.int64)[keep]
+                self._send_scores(t_s, i_s, scores[keep])
+
+    def _send_scores(self, t_ns: np.ndarray, index: np.ndarray, scores: np.ndarray) -> None:
+        """One BarChart per window, sent as one column (row-by-row logging cost ~1 ms a window)."""
+        rr = self._rr
+        try:
+            column = _bar_chart_column(rr, scores)
+        except Exception:  # noqa: BLE001 - another SDK layout: fall back to logging row by row
+            self._log_scores(t_ns, index, scores)
+            return
+        indexes = [rr.TimeColumn(TIMELINE_TIME, timestamp=_timestamps(t_ns)),
+                   rr.TimeColumn(TIMELINE_WINDOW, sequence=index)]
+        self.rec.send_columns(ENTITY_ISOLATION, indexes=indexes, columns=[column], strict=True)
 
     def _log_scores(self, t_ns: np.ndarray, index: np.ndarray, scores: np.ndarray) -> None:
         rr = self._rr

@@ -526,3 +526,12 @@ def test_live_example_streams_the_simulator_into_rerun(tmp_path, capsys):
     assert len(sigma) > 20 and [w for w, _ in sigma] == list(range(len(sigma)))
     assert "alarm raised" in capsys.readouterr().err
     assert _rows(out, ENTITY_ALARM_LOG, "TextLog:level", index="time")[0][1] == ["WARN"]
+
+
+def test_bar_chart_column_matches_the_sdk_layout():
+    from svfdi_stream.rerun_sink import _bar_chart_column
+
+    scores = np.random.default_rng(3).random((5, 4))
+    column = _bar_chart_column(rr, scores)  # raises if the SDK's layout moved (the sink then logs row by row)
+    one = rr.BarChart(scores[2]).values.as_arrow_array()
+    assert column.as_arrow_array()[2].values == one
