@@ -11,9 +11,11 @@ Learning (:meth:`Signature.learn`) from one or more nominal segments (n_i × p a
    statistics. The stored μ, Σ are then fitted on all windows. Σ is shrunk towards its diagonal with the
    Ledoit-Wolf intensity computed for the *effective* number of windows n_eff = n · hop / span (the
    windows overlap);
-4. thresholds: a tail model per statistic (a generalised Pareto fit to the held-out values above their
-   80 % quantile, or a moment-matched scaled χ² when too few), the extremal index θ (exceedance clusters
-   per exceedance, from the held-out sequence) and the windows per hour give the threshold with
+4. thresholds (omnibus T², directional GLR, and a CUSUM: per direction on the standardised projections
+   when there are directions, else over T²; the target rate is shared among them): a tail model per
+   statistic (a generalised Pareto fit to the held-out values above their 80 % quantile, or a
+   moment-matched scaled χ² when too few), the extremal index θ (exceedance clusters per exceedance, from
+   the held-out sequence) and the windows per hour give the threshold with
    P(exceed) = F_s / (windows per hour · θ) for the share F_s of ``false_alarms_per_hour`` of statistic s;
 5. fault directions (model or labelled recordings), their detectability and isolability.
 
@@ -179,8 +181,10 @@ class Signature:
         rate_hz : float, input sample rate
         channels : channel names, in column order
         config : Config, optional; otherwise chosen from the data with the given overrides
+        feature, decimate, rows, cols, rank, hop, normalise : overrides of the auto-configuration
         false_alarms_per_hour : target false-alarm rate of the calibrated thresholds
         model : a :class:`~svfdi_stream.plants.Plant` for model fault directions, optional
+        model_options : keyword arguments of :func:`~svfdi_stream.isolation.model_directions`
         fault_recordings : [(parameter, relative drift, y, source name)] labelled recordings, optional
         sources : provenance entries ({"file", "sha256", ...}) of the nominal data
         """
