@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from svfdi_stream.plants import Plant, get_plant, observability_matrix
-from svfdi_stream.simulate import discretize
+from svfdi_stream.simulate import discretize, markov_parameters
 
 PLANTS = ("paper-uncoupled", "paper-coupled")
 DT = 0.01  # s
@@ -90,15 +90,8 @@ TABLE6 = {  # the marked cells (1), blanks are 0
 
 def markov_sequence(plant: Plant, values: dict[str, float] | None = None,
                     outputs: Sequence[int] = (0,)) -> np.ndarray:
-    """Y_k = C_o Ad^(k-1) Bd 1 / dt for k = 1..1000 at dt = 0.01 s: shape (1000, p)."""
-    Ad, Bd = discretize(plant.state_space(values), DT)
-    C = plant.state_space(values).C[list(outputs)]
-    x = Bd.sum(axis=1) / DT  # the common input u1 = u2 = u3 = u
-    out = np.empty((COUNT, C.shape[0]))
-    for k in range(COUNT):
-        out[k] = C @ x
-        x = Ad @ x
-    return out
+    """Y_k = C_o Ad^(k-1) Bd 1 / dt for k = 1..1000 at dt = 0.01 s (common input u1 = u2 = u3): (1000, p)."""
+    return markov_parameters(plant, dt=DT, count=COUNT, values=values, outputs=list(outputs))
 
 
 def recipe_hankel(Y: np.ndarray) -> np.ndarray:

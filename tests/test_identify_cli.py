@@ -85,3 +85,17 @@ def test_missing_file_and_bad_order(tmp_path, impulse_recording, capsys):
     assert "--order" in capsys.readouterr().err
     assert main(["identify", str(impulse_recording), "--topic", "/nope"]) == 2
     assert "/nope" in capsys.readouterr().err
+
+
+def test_a_gap_leaves_the_longest_stretch(tmp_path, capsys):
+    plant = get_plant("chain4")
+    sim = simulate(plant, duration_s=600, rate_hz=100, snr_db=40, seed=4)
+    t = sim.t_ns.copy()
+    t[10000:] += 5_000_000_000  # 5 s of nothing after 100 s
+    path = tmp_path / "gap.mcap"
+    write_recording(path, t, sim.y, sim.channels)
+    assert main(["identify", str(path), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["samples"] == 50000 and "1 gap(s)" in doc["note"]
+    f = np.array([m["frequency_hz"] for m in doc["modes"]])
+    np.testing.assert_allclose(f, plant.modes().frequency_hz, rtol=5e-3)
