@@ -83,6 +83,8 @@ def test_missing_file_and_bad_order(tmp_path, impulse_recording, capsys):
     assert str(missing) in capsys.readouterr().err
     assert main(["identify", str(impulse_recording), "--order", "0"]) == 2
     assert "--order" in capsys.readouterr().err
+    assert main(["identify", str(impulse_recording), "--order", "1000"]) == 2
+    assert "field --order: order 1000 outside" in capsys.readouterr().err
     assert main(["identify", str(impulse_recording), "--topic", "/nope"]) == 2
     assert "/nope" in capsys.readouterr().err
 

@@ -86,8 +86,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = era.identify(y, dt, args.order, channels=recording.channels)
     except (DataError, ConfigError) as err:
-        raise type(err)(err.message, file=args.recording, topic=recording.topic,
-                        field=None if err.field in (None, "y", "markov") else err.field) from None
+        field = {"order": "--order"}.get(err.field or "", None if err.field in (None, "y", "markov") else err.field)
+        raise type(err)(err.message, file=args.recording, topic=recording.topic, field=field) from None
     doc: dict[str, Any] = {"recording": args.recording, "topic": recording.topic, "samples": int(y.shape[0]),
                            **result.to_json()}
     for m in doc["modes"]:  # EMAC: both sides of the modal amplitude coherence at once
