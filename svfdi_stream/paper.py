@@ -455,7 +455,11 @@ def isolability_table(*, runs: int = 200, snr_db: float = 40.0, seed: int = 0, z
                 "invisible": [p for p, v in zip(PARAMETERS, visible, strict=True) if not v],
                 "angle_deg": [[_num(v) for v in r] for r in iso["angle_deg"]],
                 "isolate": [[_num(v) for v in r] for r in iso["isolate"]],
-                "hard_pairs": hard})
+                "hard_pairs": hard,
+                # the monitor's criterion (svfdi_stream.isolation.isolability): |cos φ| > 0.9 cannot be told apart
+                "cos_above_0.9": [[PARAMETERS[a], PARAMETERS[b]] for a in range(len(PARAMETERS))
+                                  for b in range(a + 1, len(PARAMETERS))
+                                  if np.cos(np.radians(iso["angle_deg"][a, b])) > 0.9]})
             pairs = [(focus[i], focus[j]) for i in range(len(focus)) for j in range(i + 1, len(focus))]
             pairs += [tw for tw in binary_twins(TABLE6[name]) if tw not in pairs]
             for a, b in pairs:

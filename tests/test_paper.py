@@ -185,6 +185,9 @@ def test_paper_command_json(paper_json):
     assert len(configs) == 4
     assert configs["paper-uncoupled", "q1"]["invisible"] == ["m2", "d2", "k2", "m3", "d3", "k3"]
     assert configs["paper-uncoupled", "q1"]["sigma_used"] == 2  # σ3 (0.135) sits at the 40 dB noise floor
+    # Example II's d1 and d2 point almost the same way (~10-15°): the monitor's |cos| > 0.9 rule flags them
+    assert ["d1", "d2"] in configs["paper-coupled", "q1"]["cos_above_0.9"]
+    assert not any("d3" in pq for pq in configs["paper-uncoupled", "q1-q3"]["cos_above_0.9"])
     labels = [r["label"] for r in tables["isolability"]["rows"]]
     assert "paper-coupled q1-q3 k2~d3" in labels and "paper-uncoupled q1-q3 d2~d3" in labels
     assert tables["6"]["identical_rows"]["paper-coupled"]["printed"] == [["k2", "d3"]]

@@ -102,6 +102,8 @@ def format_text(doc: dict[str, Any]) -> str:
                                  f"{_pct(h['isolate'][0])}/{_pct(h['isolate'][1])})"
                                  for h in c["hard_pairs"])
                 out.append(f"    pairs of detectable parameters not isolable within 20 %: {hard or 'none'}")
+                close = ", ".join("~".join(pq) for pq in c["cos_above_0.9"])
+                out.append(f"    pairs with |cos φ| > 0.9 (the monitor's not-isolable criterion): {close or 'none'}")
             for r in t["rows"]:
                 c = r["computed"]
                 a, b = r["label"].split()[-1].split("~")
