@@ -346,6 +346,56 @@ def test_pipe_idle_timeout(tmp_path):
     assert len(t) == 2 * 5 * 10
 
 
+@pytest.mark.parametrize("kind", ["pipe", "follow"])
+def test_unchunked_messages_go_out_when_the_input_waits(tmp_path, kind):
+    """A logger writing messages outside chunks: what has arrived is yielded without waiting for more."""
+    from mcap.writer import Writer
+
+    from svfdi_stream.io.schema import SAMPLE_BATCH, encode_sample_batch, schema_data
+
+    buf = io.BytesIO()
+    w = Writer(buf, use_chunking=False)
+    w.start(library="test")
+    cid = w.register_channel("/plant/outputs", "protobuf", w.register_schema(SAMPLE_BATCH, "protobuf",
+                                                                           schema_data(SAMPLE_BATCH)))
+    y = np.random.default_rng(3).standard_normal((300, 2))
+    for k in range(30):
+        t0 = 10**9 + k * 10 * 10_000_000
+        w.add_message(channel_id=cid, log_time=t0, publish_time=t0, sequence=k,
+                      data=encode_sample_batch(t0, 10_000_000, ["a", "b"], y[10 * k:10 * k + 10], None))
+    data = buf.getvalue()  # no footer: the logger is still running
+    r, wfd = os.pipe()
+    path = tmp_path / "unchunked.mcap"
+    if kind == "pipe":
+        os.write(wfd, data)  # the write end stays open
+    else:
+        path.write_bytes(data)
+    got: list = []
+    opened: list = []
+
+    def consume() -> None:
+        rec = open_stream(r) if kind == "pipe" else follow(path, poll_s=0.01)
+        opened.append(rec)
+        try:
+            for item in rec.blocks():
+                got.append(item)
+        except LiveSourceError:
+            pass
+
+    th = threading.Thread(target=consume, daemon=True)
+    th.start()
+    deadline = time.monotonic() + 20  # without the hand-on, nothing comes while the input stays open
+    while sum(len(b.t_ns) for b in got if isinstance(b, SampleBlock)) < 300 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    n = sum(len(b.t_ns) for b in got if isinstance(b, SampleBlock))
+    os.close(wfd)  # the pipe ends
+    for rec in opened:
+        rec.input.ended = "eof"  # the follower stops at its next poll
+    th.join(timeout=30)
+    os.close(r)
+    assert n == 300
+
+
 def test_a_quiet_input_says_it_is_still_waiting():
     """Never a silent hang: one notice per quiet spell, before (and without) any idle timeout."""
     r, w = os.pipe()

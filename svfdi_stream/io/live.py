@@ -5,7 +5,8 @@ Both give the same items as :meth:`Recording.blocks() <svfdi_stream.io.source.Re
 per-encoding decoders of :mod:`.source` / :mod:`.mcapfile` run unchanged on top of a *blocking input*
 defined here, whose ``read(n)`` returns once ``n`` bytes exist (or the input has ended). So a chunk is
 processed as soon as its last byte has arrived, and a half-written record at the end of a growing file
-is waited for instead of being reported as damage.
+is waited for instead of being reported as damage. Messages written outside chunks are handed on as soon
+as the input has nothing more for the moment (the reader asks ``ready(n)`` before it would wait).
 
 - :func:`open_stream` reads a pipe or any binary file object (``-`` on the command line). Bytes are taken
   with ``os.read`` as they become available (a buffered ``read(n)`` would wait for a full buffer).
@@ -96,6 +97,15 @@ class _BlockingInput:
         """Block until some bytes were appended to the buffer or ``ended`` is set."""
         raise NotImplementedError
 
+    def _poll(self) -> None:
+        """Append whatever bytes can be had without waiting (none by default)."""
+
+    def ready(self, n: int) -> bool:
+        """Whether ``read(n)`` would return without waiting (when not, the reader hands on what it holds)."""
+        if len(self._buf) < n and self.ended is None:
+            self._poll()
+        return len(self._buf) >= n or self.ended is not None
+
     def _got(self, data: bytes) -> None:
         self._buf += data
         self.bytes_read += len(data)
@@ -161,6 +171,14 @@ class PipeInput(_BlockingInput):
         else:
             self.ended = "eof"
 
+    def _poll(self) -> None:
+        if self._fd is not None and select.select([self._fd], [], [], 0)[0]:
+            data = os.read(self._fd, _READ_SIZE)
+            if data:
+                self._got(data)
+            else:
+                self.ended = "eof"
+
 
 class FollowInput(_BlockingInput):
     """A file that is still being written: reads to its current end, then polls for more."""
@@ -205,6 +223,13 @@ class FollowInput(_BlockingInput):
             self.close()
         except OSError:
             pass
+
+    def _poll(self) -> None:
+        if self._fd >= 0:
+            data = os.read(self._fd, _READ_SIZE)  # a regular file: never waits
+            if data:
+                self._offset += len(data)
+                self._got(data)
 
     def _wait_fill(self) -> None:
         while True:

@@ -351,6 +351,11 @@ class _Input:
         self.pos += len(data)
         return data
 
+    def short(self, n: int) -> bool:
+        """True when reading ``n`` bytes would wait: only inputs with ``ready(n)`` (live ones) can say."""
+        ready = getattr(self.f, "ready", None)
+        return ready is not None and not ready(n)
+
 
 def read_items(f: IO[bytes], *, validate_crcs: bool = True) -> Iterator[ChannelInfo | Messages | Damage]:
     """Everything in the data section in file order: channels, message batches, and damage found.
@@ -386,6 +391,8 @@ def read_items(f: IO[bytes], *, validate_crcs: bool = True) -> Iterator[ChannelI
 
     while True:
         at = inp.pos
+        if pending and inp.short(9):  # a live input with nothing more yet: what is here goes out now
+            yield from flush_pending()
         head = inp.read(9)
         if len(head) < 9:
             yield from flush_pending()
@@ -405,6 +412,8 @@ def read_items(f: IO[bytes], *, validate_crcs: bool = True) -> Iterator[ChannelI
                 return
             yield Damage(at, f"record at byte {at} claims {ln} bytes, more than the file holds", True)
             return
+        if pending and inp.short(ln):
+            yield from flush_pending()
         body = inp.read(ln)
         if len(body) < ln:
             yield from flush_pending()
