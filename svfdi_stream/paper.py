@@ -382,7 +382,7 @@ def tables_5_6(threshold: float = TABLE6_THRESHOLD) -> list[dict[str, Any]]:
                        "table6_cells_agreeing": float(np.mean(T6 == P6)),
                        "invisible_parameters": [p for p, v in zip(PARAMETERS, invisible, strict=True) if v]}
         t, agree = best_threshold(T5, P6)
-        bests[name] = {"threshold": t, "cells_agreeing": agree}
+        bests[name] = {"threshold": _num(t), "cells_agreeing": agree}
     per_plant = {n: threshold_interval(TABLE5[n], TABLE6[n]) for n in PLANTS}
     both = threshold_interval(printed5, printed6)
     designs = {}
@@ -405,8 +405,7 @@ def tables_5_6(threshold: float = TABLE6_THRESHOLD) -> list[dict[str, Any]]:
                   "singular value; the printed rows for them repeat one value over SV1..SV3 (what a σ that "
                   "does not move gives) and their SV4..SV6 entries are correlations of numerical zeros")},
         {"table": "6", "title": f"structural sensitivity: Table 5 >= {threshold:g}", "threshold": threshold,
-         "printed_threshold_interval": {**{n: list(v) if v else None for n, v in per_plant.items()},
-                                        "both": list(both) if both else None},
+         "printed_threshold_interval": {**{n: _interval(v) for n, v in per_plant.items()}, "both": _interval(both)},
          "reproduces_printed": bool(both and both[0] < threshold <= both[1]),
          "computed_best_threshold": bests, "rows": t6_rows,
          "identical_rows": {n: {"printed": [list(tw) for tw in binary_twins(TABLE6[n])],
@@ -484,6 +483,10 @@ def isolability_table(*, runs: int = 200, snr_db: float = 40.0, seed: int = 0, z
                  "orthogonal in the noise metric, so each is isolated from the others as soon as it is "
                  "detected; d3 (the 0.16 % damped mode) needs the largest drift."),
     }
+
+
+def _interval(v: tuple[float, float] | None) -> list[float | None] | None:
+    return None if v is None else [_num(v[0]), _num(v[1])]
 
 
 def _num(v: float) -> float | None:

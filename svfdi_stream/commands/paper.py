@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
                           field="--runs")
     doc = reproduce(runs=args.runs, snr_db=args.snr_db, seed=args.seed)
     if args.json:
-        print(json.dumps(doc))
+        print(json.dumps(doc, allow_nan=False))
     else:
         print(format_text(doc), end="")
     return 0
@@ -82,14 +82,14 @@ def format_text(doc: dict[str, Any]) -> str:
             else:
                 iv = t["printed_threshold_interval"]
                 out.append("  thresholds turning the printed Table 5 into the printed Table 6: "
-                           + ", ".join(f"{n} ({v[0]:.4f}, {v[1]:.4f}]" for n, v in iv.items() if v)
+                           + ", ".join(f"{n} ({_fmt(v[0])}, {_fmt(v[1])}]" for n, v in iv.items() if v)
                            + f"; {t['threshold']:g} {'does' if t['reproduces_printed'] else 'does not'}")
                 for name, tw in t["identical_rows"].items():
                     out.append(f"  identical rows (a binary table cannot isolate them), {name}: printed "
                                + (", ".join("~".join(x) for x in tw["printed"]) or "none") + "; computed "
                                + (", ".join("~".join(x) for x in tw["computed"]) or "none"))
                 for name, b in t["computed_best_threshold"].items():
-                    out.append(f"  computed Table 5 of {name}: best threshold {b['threshold']:.4f} agrees on "
+                    out.append(f"  computed Table 5 of {name}: best threshold {_fmt(b['threshold'])} agrees on "
                                f"{100 * b['cells_agreeing']:.0f} % of the printed Table 6 cells")
         else:
             for c in t["configs"]:
