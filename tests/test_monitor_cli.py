@@ -158,9 +158,10 @@ def monitor_here(argv: list[str], capsys, monkeypatch, stdin=None) -> tuple[int,
     return rc, out.out, out.err
 
 
-def test_time_jump_is_a_gap_line_and_windows_restart(case, tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize(("jump_ns", "says"), [(5_000_000_000, "gap of"), (-5_000_000_000, "backwards")])
+def test_time_jump_is_a_gap_line_and_windows_restart(case, tmp_path, capsys, monkeypatch, jump_ns, says):
     rec = tmp_path / "live.mcap"
-    logger = start_logger(tmp_path, rec, npz=case["npz"], jump_at=1000, jump_ns=5_000_000_000, sleep_s=0.01)
+    logger = start_logger(tmp_path, rec, npz=case["npz"], jump_at=1000, jump_ns=jump_ns, sleep_s=0.01)
     try:
         rc, stdout, stderr = monitor_here([str(rec), "--signature", case["sig"], "--follow"], capsys, monkeypatch)
         assert logger.wait(timeout=30) == 0
@@ -170,8 +171,8 @@ def test_time_jump_is_a_gap_line_and_windows_restart(case, tmp_path, capsys, mon
     check_no_traceback(stderr)
     events = lines_of(stdout)
     gaps = [e for e in events if e["event"] == "gap"]
-    assert len(gaps) == 1 and "gap of" in gaps[0]["message"]
-    assert gaps[0]["t_s"] == pytest.approx(1000 / RATE_HZ + 5.0)
+    assert len(gaps) == 1 and says in gaps[0]["message"]
+    assert gaps[0]["t_s"] == pytest.approx(1000 / RATE_HZ + jump_ns / 1e9)
     ref = replay(rec, case["sig"], capsys)  # the logger's finished file
     assert_close(without_recording(events[-1]), without_recording(ref))
 
