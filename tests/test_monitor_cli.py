@@ -284,6 +284,15 @@ def test_not_an_mcap_on_stdin_is_one_line(case, capsys, monkeypatch):
     assert summary["event"] == "summary" and summary["samples"] == 0 and summary["error"] in err[0]
 
 
+def test_rerun_output_from_a_stream(case, tmp_path, capsys, monkeypatch):
+    rrd = tmp_path / "live.rrd"
+    rc, stdout, stderr = monitor_here(["-", "--signature", case["sig"], "--rerun-save", str(rrd)], capsys,
+                                      monkeypatch, stdin=io.BytesIO(case["ref"].read_bytes()))
+    assert rc == 0, stderr
+    assert lines_of(stdout)[-1]["samples"] == N
+    assert rrd.stat().st_size > 1000
+
+
 def test_usage_errors(case, tmp_path, capsys):
     assert main(["monitor", "-", "--signature", case["sig"], "--follow"]) == 2
     assert "--follow needs a file" in capsys.readouterr().err
