@@ -46,6 +46,9 @@ from svfdi_stream.results import AlarmEvent, StreamEvent, WindowBatch
 Mode = Literal["save", "spawn", "serve", "connect"]
 MODES: tuple[str, ...] = ("save", "spawn", "serve", "connect")
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
+# Display rate of the raw channels: a context trace, not the data (the monitor sees every sample). At 20 Hz
+# the traces were 95 % of an hour's .rrd and most of the sink's cost (benchmarks/rerun_cost.py).
+DEFAULT_RAW_RATE_HZ = 10.0
 
 ENTITY_SIGMA = "sigma"
 ENTITY_STATISTIC = "detection/statistic"
@@ -189,7 +192,8 @@ class RerunSink:
         How the recording is named in the viewer (default name: the .rrd's stem, else the application).
     raw_rate_hz : float
         Display rate of the raw channels: the mean over each 1/raw_rate_hz bucket of the absolute time grid
-        is logged (a boxcar low-pass, so faster content is attenuated, not aliased). 0 logs no raw data.
+        is logged (a boxcar low-pass, so faster content is attenuated, not aliased); default 10 Hz. 0 logs no
+        raw data.
     grpc_port, web_port : int
         serve: ports on 127.0.0.1 for the gRPC server and the web viewer (0 picks free ones);
         spawn: ``grpc_port`` is the native viewer's port.
@@ -223,7 +227,7 @@ class RerunSink:
         live: bool = False,
         application_id: str = "svfdi-stream",
         recording_name: str | None = None,
-        raw_rate_hz: float = 20.0,
+        raw_rate_hz: float = DEFAULT_RAW_RATE_HZ,
         grpc_port: int = 9876,
         web_port: int = 9090,
         keep_serving: bool = False,
@@ -646,6 +650,9 @@ def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
                     help="serve a web viewer on 127.0.0.1 (prints the URL to open; keeps serving after the "
                     "end until Ctrl-C)")
     mx.add_argument("--rerun-spawn", action="store_true", help="start the native Rerun viewer (needs a display)")
+    group.add_argument("--rerun-raw-hz", type=float, default=DEFAULT_RAW_RATE_HZ, metavar="HZ",
+                       help="display rate of the raw channels in Rerun (bucket means; default "
+                       f"{DEFAULT_RAW_RATE_HZ:g}, 0: none)")
 
 
 def sink_from_args(
@@ -659,8 +666,10 @@ def sink_from_args(
     recording_name: str | None = None,
 ) -> RerunSink | None:
     """The :class:`RerunSink` the parsed options ask for, or None when no ``--rerun-*`` option was given."""
+    raw_rate_hz = getattr(args, "rerun_raw_hz", None)
     common = dict(channels=channels, rank=rank, parameters=parameters, live=live, feature_label=feature_label,
-                  recording_name=recording_name)
+                  recording_name=recording_name,
+                  raw_rate_hz=DEFAULT_RAW_RATE_HZ if raw_rate_hz is None else raw_rate_hz)
     if getattr(args, "rerun_save", None):
         return RerunSink(mode="save", target=args.rerun_save, **common)
     if getattr(args, "rerun_connect", None):

@@ -21,6 +21,7 @@ rc = pytest.importorskip("rerun.chunk")
 
 from svfdi_stream.errors import ConfigError, DataError, SvfdiError  # noqa: E402
 from svfdi_stream.rerun_sink import (  # noqa: E402
+    DEFAULT_RAW_RATE_HZ,
     ENTITY_ALARM,
     ENTITY_ALARM_LOG,
     ENTITY_ISOLATION,
@@ -242,8 +243,8 @@ def test_raw_channels_decimated_to_bucket_means(saved):
     t_ns = np.array([np.datetime64(t, "ns").astype(np.int64) for t, _ in pairs])
     values = np.array([v for _, v in pairs])
     span_s = (ts[-1] - ts[0]) / 1e9
-    assert len(t_ns) <= 20 * span_s + 2
-    exp_t, exp_y = _bucket_means(ts, y, 50_000_000)
+    assert len(t_ns) <= DEFAULT_RAW_RATE_HZ * span_s + 2
+    exp_t, exp_y = _bucket_means(ts, y, int(1e9 / DEFAULT_RAW_RATE_HZ))
     np.testing.assert_array_equal(t_ns, exp_t)
     np.testing.assert_allclose(values, exp_y, rtol=1e-12, atol=1e-12)
 
@@ -399,6 +400,7 @@ def test_command_line_options():
     assert sink_from_args(parser.parse_args([]), channels=CHANNELS, rank=RANK) is None
     assert parser.parse_args(["--rerun-connect"]).rerun_connect == "rerun+http://127.0.0.1:9876/proxy"
     assert parser.parse_args(["--rerun-serve"]).rerun_serve is True
+    assert parser.parse_args([]).rerun_raw_hz == DEFAULT_RAW_RATE_HZ
     with pytest.raises((argparse.ArgumentError, SystemExit)):
         parser.parse_args(["--rerun-serve", "--rerun-save", "x.rrd"])
 
@@ -411,6 +413,11 @@ def test_sink_from_args_save(tmp_path):
                           parameters=PARAMETERS, live=False)
     assert isinstance(sink, RerunSink) and sink.mode == "save" and not sink.live
     sink.close()
+    no_raw = sink_from_args(parser.parse_args(["--rerun-save", str(tmp_path / "no-raw.rrd"), "--rerun-raw-hz", "0"]),
+                            channels=CHANNELS, rank=RANK)
+    no_raw.on_samples(np.arange(10, dtype=np.int64), np.zeros((10, 3)))
+    no_raw.close()
+    assert f"/{ENTITY_RAW} " not in summary(tmp_path / "no-raw.rrd")
     assert rc.RrdReader(out).recordings()
 
 
@@ -487,7 +494,7 @@ def test_replay_rrd_raw_channels_and_isolation(replayed):
     rrd, summary, output = replayed
     raw = _rows(rrd, ENTITY_RAW, "Scalars:scalars", index="time")
     span_s = summary["samples"] / summary["config"]["rate_hz"]
-    assert 0.9 * 20 * span_s <= len(raw) <= 20 * span_s + 2  # 20 Hz display rate
+    assert 0.9 * DEFAULT_RAW_RATE_HZ * span_s <= len(raw) <= DEFAULT_RAW_RATE_HZ * span_s + 2
     assert len(raw[0][1]) == 4  # chain4's four channels
     bars = dict(_rows(rrd, ENTITY_ISOLATION, "BarChart:values"))
     scores = output.windows.scores
@@ -535,3 +542,14 @@ def test_bar_chart_column_matches_the_sdk_layout():
     column = _bar_chart_column(rr, scores)  # raises if the SDK's layout moved (the sink then logs row by row)
     one = rr.BarChart(scores[2]).values.as_arrow_array()
     assert column.as_arrow_array()[2].values == one
+
+
+def test_cost_benchmark_smoke(capsys):
+    """benchmarks/rerun_cost.py --quick runs (no timing asserted; the results are committed separately)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("rerun_cost", ROOT / "benchmarks" / "rerun_cost.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.main(["--quick"]) == 0
+    assert "MB" in capsys.readouterr().out
