@@ -43,7 +43,8 @@ I_ITERS = 6
 I_FALLBACKS = 7
 I_HAVE_Q = 8  # 1 once Q holds a subspace
 I_VALID = 9  # 1 when theta/V belong to the last emitted window
-N_ISTATE = 10
+I_STEPPED = 10  # windows in a row that needed an improvement step (then one is taken before checking)
+N_ISTATE = 11
 # float state
 F_MASS_G = 0  # Σ (‖a‖² + ‖b‖²) since the last exact rebuild: round-off scale of the lag products
 F_MASS_Z = 1  # the same since Z was last recomputed as G Q
@@ -131,34 +132,47 @@ def _ritz(A, theta, V):
 
 
 @njit(**JIT)
-def _expand_step(G, Q, Z, A, S, theta, V):
-    """One block Rayleigh-Ritz step on span[U, W], U = Q V the Ritz vectors, W = orth(residuals G U - U Θ).
+def _expand_step(G, Q, Z, A, S, theta, V, ritz):
+    """One block Rayleigh-Ritz step on span[U, W], W = orth(residuals G U - U (Uᵀ G U)).
 
-    GU = Z V is already known, so the only O(n² m) work is G W; the m best Ritz vectors of the 2m-space
-    become the new Q (with Z = G Q, A = Qᵀ Z and S = Zᵀ Z recomputed from them). This is one step of block
-    Lanczos restarted at m vectors: far faster convergence than orthogonal iteration for the same product.
-    W is orthogonalised against U twice around each QR; returns False (state untouched) when W is still
-    not orthogonal to U to round-off, so that the caller uses plain orthogonal iteration instead.
+    U = Q V (the Ritz vectors) when ``ritz``, else U = Q. GU = Z V (or Z) is already known, so the only
+    O(n² m) work is G W; the m best Ritz vectors of the 2m-space become the new Q (with Z = G Q, A = Qᵀ Z and
+    S = Zᵀ Z recomputed from them). This is one step of block Lanczos restarted at m vectors: far faster
+    convergence than orthogonal iteration for the same product. W is orthogonalised against U twice before
+    its QR (once more around a second QR when that is not enough); returns False (state untouched) when W is
+    still not orthogonal to U to round-off, so that the caller uses plain orthogonal iteration instead.
     """
     n, m = Q.shape
-    U = np.dot(Q, V)
-    GU = np.dot(Z, V)
-    R = GU.copy()
-    for j in range(m):
+    if ritz:
+        U = np.dot(Q, V)
+        GU = np.dot(Z, V)
+    else:
+        U = Q.copy()
+        GU = Z.copy()
+    T11 = np.dot(U.T, GU)
+    T11 = 0.5 * (T11 + T11.T)
+    R = GU - np.dot(U, T11)
+    R -= np.dot(U, np.dot(U.T, R))
+    R -= np.dot(U, np.dot(U.T, R))
+    for j in range(m):  # unit columns: the QR then sees the directions, not the (very unequal) residual sizes
+        nr = 0.0
         for i in range(n):
-            R[i, j] -= theta[j] * U[i, j]
-    R -= np.dot(U, np.dot(U.T, R))
-    R -= np.dot(U, np.dot(U.T, R))
+            nr += R[i, j] * R[i, j]
+        nr = np.sqrt(nr)
+        if nr > 0.0:
+            for i in range(n):
+                R[i, j] /= nr
     W, _r = np.linalg.qr(R)
     W = np.ascontiguousarray(W)
-    W -= np.dot(U, np.dot(U.T, W))
-    W, _r = np.linalg.qr(W)
-    W = np.ascontiguousarray(W)
     if np.max(np.abs(np.dot(U.T, W))) > 1e3 * EPS:
-        return False
+        W -= np.dot(U, np.dot(U.T, W))
+        W, _r = np.linalg.qr(W)
+        W = np.ascontiguousarray(W)
+        if np.max(np.abs(np.dot(U.T, W))) > 1e3 * EPS:
+            return False
     GW = np.dot(G, W)
     T = np.empty((2 * m, 2 * m))
-    T[:m, :m] = np.dot(U.T, GU)
+    T[:m, :m] = T11
     C = np.dot(GU.T, W)
     T[:m, m:] = C
     T[m:, :m] = C.T
@@ -174,6 +188,12 @@ def _expand_step(G, Q, Z, A, S, theta, V):
     A[:, :] = np.dot(Q.T, Z)
     A[:, :] = 0.5 * (A + A.T)
     S[:, :] = np.dot(Z.T, Z)
+    # Q holds Ritz vectors now: A is diagonal to round-off (its off-diagonal part, O(ε θ_1), moves the
+    # eigenvalues by less than the certificate's round-off allowance), so the Ritz pairs are (diag A, I)
+    V[:, :] = 0.0
+    for k in range(m):
+        theta[k] = A[k, k]
+        V[k, k] = 1.0
     return True
 
 
@@ -380,8 +400,22 @@ def update_kernel(
         done = False
         have_g = False  # G assembled for this window
         if ist[I_HAVE_Q] == 1:
+            fresh = False  # theta/V already hold the Ritz pairs of A (after an expansion step)
+            stepped = False
+            # the last windows needed a step (hop 1 usually does): take it before checking, from Q itself,
+            # which saves one Ritz solve; every 16th such window is checked first, to notice when steps stop
+            # being needed
+            if ist[I_STEPPED] > 0 and ist[I_STEPPED] % 16 != 0 and n >= 2 * m:
+                _assemble_gram(hist, s, p, L, G)
+                have_g = True
+                if _expand_step(G, Q, Z, A, S, theta, V, False):
+                    ist[I_ITERS] += 1
+                    fresh = True
+                    stepped = True
             for it in range(max_iter + 1):
-                _ritz(A, theta, V)
+                if not fresh:
+                    _ritz(A, theta, V)
+                fresh = False
                 err, err_round = _certify(theta, V, S, r, tr_g, fro2, fst[F_MASS_G], fst[F_MASS_Z], n, tol)
                 if err <= tol:
                     done = True
@@ -400,15 +434,19 @@ def update_kernel(
                     _assemble_gram(hist, s, p, L, G)
                     _refresh_products(G, Q, Z, A, S)
                     fst[F_MASS_Z] = 0.0
-                elif n >= 2 * m and _expand_step(G, Q, Z, A, S, theta, V):
+                elif n >= 2 * m and _expand_step(G, Q, Z, A, S, theta, V, True):
                     # Z = G Q still carries the round-off of its sliding updates: F_MASS_Z stays
                     ist[I_ITERS] += 1
+                    fresh = True
+                    stepped = True
                 else:  # orthogonal iteration on the Ritz basis: Q ← orth(Z V), Z ← G Q
                     q, _r = np.linalg.qr(np.dot(Z, V))
                     Q[:, :] = q
                     ist[I_ITERS] += 1
+                    stepped = True
                     _refresh_products(G, Q, Z, A, S)
                     fst[F_MASS_Z] = 0.0
+            ist[I_STEPPED] = ist[I_STEPPED] + 1 if stepped else 0
         if done:
             for i in range(r):
                 sig[i] = np.sqrt(max(theta[i], 0.0))

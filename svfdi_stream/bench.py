@@ -15,8 +15,9 @@ process and as two independent streams on two processes. Per run:
 
 BLAS runs single-threaded (``OPENBLAS_NUM_THREADS=1``): on a few shared cores threaded BLAS is slower at
 these sizes, and two streams on two processes is the multi-core story. The signal is a plant-like output:
-r/2 + 1 lightly damped modes (the last one weaker, so σ_{r+1}, σ_{r+2} are signal too) with random mode
-shapes over the p channels, re-excited by random impulses, plus white measurement noise at 40 dB SNR.
+r/2 + 1 lightly damped modes (damping ratios 0.2-0.7 %, the last mode weaker, so σ_{r+1}, σ_{r+2} are signal
+too) with random mode shapes over the p channels, under white-noise forcing, plus white measurement noise at
+40 dB SNR.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ class Run:
 def workload_signal(
     n: int, p: int, r: int, *, seed: int = 0, excitation_seed: int | None = None, snr_db: float = 40.0
 ) -> np.ndarray:
-    """n samples (n × p) of r/2 + 1 lightly damped modes re-excited by random impulses, plus noise.
+    """n samples (n × p) of r/2 + 1 lightly damped modes under white-noise (ambient) forcing, plus noise.
 
     ``seed`` draws the plant (frequencies, damping ratios, mode shapes); ``excitation_seed`` (default: the
     same) the impulses and the noise, so several blocks of one plant can be drawn.
@@ -76,7 +77,7 @@ def workload_signal(
     rng = np.random.default_rng(seed)
     n_modes = r // 2 + 1
     freqs = np.sort(rng.uniform(0.02, 0.35, n_modes))  # cycles per sample
-    zetas = rng.uniform(0.005, 0.03, n_modes)
+    zetas = rng.uniform(0.002, 0.007, n_modes)  # structures: a few tenths of a percent
     amps = np.ones(n_modes)
     amps[-1] = 0.3
     shapes = rng.standard_normal((n_modes, p))
@@ -86,10 +87,7 @@ def workload_signal(
     for f, z, a, shape in zip(freqs, zetas, amps, shapes, strict=True):
         w = 2.0 * np.pi * f
         a1, a2 = 2.0 * np.exp(-z * w) * np.cos(w * np.sqrt(1.0 - z * z)), -np.exp(-2.0 * z * w)
-        u = np.zeros(n)
-        hits = rng.random(n) < 1.0 / 150.0  # an impulse every 150 samples on average
-        u[hits] = rng.standard_normal(int(hits.sum()))
-        x = _resonate(u, a1, a2)
+        x = _resonate(rng.standard_normal(n + 4000), a1, a2)[4000:]  # ambient forcing, past its transient
         x *= a / max(float(np.std(x)), 1e-300)
         y += np.outer(x, shape)
     noise = np.sqrt(np.mean(y * y)) * 10.0 ** (-snr_db / 20.0)
