@@ -22,6 +22,10 @@ single-threaded, so both are one core's. Ratios (``replay / decode``) are the me
 ratios; rates are samples (time steps of p channels) per second of the median time. Targets: batch
 replay >= 1 M samples/s and <= 2x its decode time; ROS 2 JointState (one message per sample) <= 1.5x.
 ``--profile`` adds a cProfile of one replay per target encoding, summed by module.
+
+Beside these, ``svfdi replay REC --signature SIG --json`` is run as a command (``python -m svfdi_stream``)
+on the batch recording, with BLAS as a shell leaves it (no ``OPENBLAS_NUM_THREADS``) and single-threaded:
+what a user sees, start-up and imports included.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ import os
 import platform
 import pstats
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -143,6 +148,24 @@ def measure(path: str, signature, rounds: int, outdir: Path) -> dict:
     }
 
 
+def cli_runs(path: str, signature_path: str, runs: int) -> dict:
+    """Wall seconds of ``svfdi replay PATH --signature SIG --json`` as a command, default and single BLAS."""
+    base = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    cmd = [sys.executable, "-m", "svfdi_stream", "replay", path, "--signature", signature_path, "--json"]
+    out: dict[str, list[float]] = {"default_blas": [], "single_thread_blas": []}
+    for _ in range(runs):
+        for name, env in (("default_blas", base), ("single_thread_blas", {**base, "OPENBLAS_NUM_THREADS": "1"})):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+            out[name].append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import svfdi_stream.replay, svfdi_stream.monitor, svfdi_stream.signature"],
+                   check=True)
+    imports = time.perf_counter() - t0
+    return {"wall_s": out, "median_wall_s": {k: statistics.median(v) for k, v in out.items()},
+            "import_replay_monitor_signature_s": imports}
+
+
 def _group(filename: str) -> str:
     f = filename.replace(os.sep, "/")
     if "/svfdi_stream/" in f:
@@ -240,6 +263,15 @@ def markdown(result: dict) -> str:
             text += (f"; replay {v['samples_per_s_cpu'] / 1e6:.2f} M samples/s, target >= "
                      f"{v['min_samples_per_s'] / 1e6:g} M: {'met' if v['rate_met'] else 'NOT met'}")
         lines.append(text)
+    if result.get("cli"):
+        cli, enc = result["cli"], next(iter(result["encodings"]))
+        med = cli["median_wall_s"]
+        inproc = result["encodings"][enc]["median_wall_s"]["replay"]
+        lines += ["", f"`svfdi replay REC --signature SIG --json` as a command on the {enc} recording (wall, median of "
+                  f"{len(cli['wall_s']['default_blas'])}): {med['default_blas']:.2f} s with BLAS threads as the shell "
+                  f"leaves them, {med['single_thread_blas']:.2f} s with `OPENBLAS_NUM_THREADS=1`, against "
+                  f"{inproc:.2f} s for `replay_file` in a warm process; importing replay, monitor and signature "
+                  f"in a fresh interpreter takes {cli['import_replay_monitor_signature_s']:.2f} s."]
     if result.get("profile"):
         lines += ["", "Where a replay's time goes (cProfile, own time summed by module; the profiler inflates "
                   "Python-heavy code):", ""]
@@ -258,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--encodings", default=",".join(ENCODINGS), help="comma-separated (default all four)")
     parser.add_argument("--profile", action="store_true", help="add a cProfile of one replay per target encoding")
+    parser.add_argument("--no-cli", action="store_true", help="skip the runs of svfdi replay as a command")
     parser.add_argument("--quick", action="store_true", help="smoke run: 5 min recordings, 2 rounds, nothing written")
     parser.add_argument("-o", "--output", default=str(RESULTS / "replay_throughput"),
                         help="results path without suffix (.json and .md are written)")
@@ -281,6 +314,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{enc}: decode {r['samples_per_s_cpu']['decode'] / 1e6:.2f} M/s, replay "
                   f"{r['samples_per_s_cpu']['replay'] / 1e6:.2f} M/s, ratio {r['ratio_cpu']['replay']:.2f}x; "
                   f"load {os.getloadavg()[0]:.1f}", file=sys.stderr)
+        cli = cli_runs(paths[encodings[0]], sig_path, 1 if args.quick else 3) if not args.no_cli else None
         prof = {enc: profile(paths[enc], signature) for enc in TARGETS if enc in paths} if args.profile else {}
     result = {
         "command": command,
@@ -294,6 +328,7 @@ def main(argv: list[str] | None = None) -> int:
         "rounds": args.rounds,
         "encodings": per_enc,
         "profile": prof,
+        "cli": cli,
     }
     result["verdicts"] = verdicts(result)
     print(markdown(result))
