@@ -23,7 +23,7 @@ import time
 
 from svfdi_stream.monitor import Monitor
 from svfdi_stream.plants import get_plant
-from svfdi_stream.rerun_sink import RerunSink, add_rerun_arguments, sink_from_args
+from svfdi_stream.rerun_sink import RerunSink, add_rerun_arguments, feature_label, sink_from_args
 from svfdi_stream.signature import Signature
 from svfdi_stream.simulate import parse_fault, simulate
 
@@ -65,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     monitor = Monitor(signature)
     sink: RerunSink = sink_from_args(args, channels=run.channels, rank=monitor.rank,
                                      parameters=monitor.parameters, live=True,
+                                     feature_label=feature_label(monitor.config),
                                      recording_name=f"chain4 live ({args.fault})")
     step = max(1, int(round(BLOCK_S * run.rate_hz)))
     wall0 = time.monotonic()

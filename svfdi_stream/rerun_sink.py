@@ -8,6 +8,7 @@ What goes where (entity paths are part of what users and tests rely on):
 ``detection/threshold``   the alarm threshold in force per window
 ``detection/alarm``       alarm state per window (1 raised, 0 not)
 ``isolation/scores``      isolation score per parameter (BarChart, one bar per parameter)
+``isolation/legend``      which parameter each bar is (static TextDocument)
 ``events/alarms``         alarm raised (WARN) / cleared (INFO), with the isolation ranking
 ``events/stream``         stream events (gaps, warnings), WARN
 ``raw``                   the p raw channels, decimated for display (bucket means)
@@ -55,6 +56,7 @@ ENTITY_STATISTIC = "detection/statistic"
 ENTITY_THRESHOLD = "detection/threshold"
 ENTITY_ALARM = "detection/alarm"
 ENTITY_ISOLATION = "isolation/scores"
+ENTITY_ISOLATION_LEGEND = "isolation/legend"
 ENTITY_ALARM_LOG = "events/alarms"
 ENTITY_STREAM_LOG = "events/stream"
 ENTITY_RAW = "raw"
@@ -74,6 +76,11 @@ def rerun_executable() -> str | None:
         return shutil.which("rerun")
     exe = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
     return str(exe) if exe.is_file() else shutil.which("rerun")
+
+
+def feature_label(config: dict) -> str:
+    """How the tracked feature is named in series names, from a monitor's ``config``: σ or tan θ."""
+    return "tan θ" if config.get("feature") == "subspace" else "σ"
 
 
 def web_viewer_url(web_port: int, grpc_url: str) -> str:
@@ -360,7 +367,6 @@ class RerunSink:
         """The layout a viewer opens on: trends and statistic on the left, alarms and isolation on the right."""
         import rerun.blueprint as rrb
 
-        legend = " · ".join(f"{i} {p}" for i, p in enumerate(self.parameters))
         # the whole run on the time axis, not a window behind the cursor; all plots share it
         everything = rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
 
@@ -376,12 +382,13 @@ class RerunSink:
         if self._bucket_ns:
             left.append(plot(f"/{ENTITY_RAW}", "Raw channels (display rate)"))
             shares.append(2.0)
-        right = rrb.Vertical(
+        right = [
             rrb.TextLogView(origin="/events", name="Alarms and stream events"),
-            rrb.BarChartView(origin=f"/{ENTITY_ISOLATION}",
-                             name=f"Isolation score per parameter ({legend})" if legend else "Isolation scores"),
-            row_shares=[3.0, 2.0],
-        )
+            rrb.BarChartView(origin=f"/{ENTITY_ISOLATION}", name="Isolation score per parameter"),
+        ]
+        if self.parameters:  # the title is cut short with many parameters: the legend stays readable
+            right.append(rrb.TextDocumentView(origin=f"/{ENTITY_ISOLATION_LEGEND}", name="Bars", titlebar=False))
+        right = rrb.Vertical(*right, row_shares=[3.0, 2.0, 0.45][:len(right)])
         return rrb.Blueprint(
             rrb.Horizontal(rrb.Vertical(*left, row_shares=shares), right, column_shares=[3.0, 2.0]),
             rrb.TimePanel(timeline=TIMELINE_TIME, state="collapsed"),
@@ -401,6 +408,10 @@ class RerunSink:
                                                   widths=[1.5]), static=True)
         if self._bucket_ns and self.channels:
             self.rec.log(ENTITY_RAW, rr.SeriesLines(names=list(self.channels)), static=True)
+        if self.parameters:
+            bars = " · ".join(f"**{i}** {p}" for i, p in enumerate(self.parameters))
+            self.rec.log(ENTITY_ISOLATION_LEGEND, rr.TextDocument(f"Isolation bars: {bars}",
+                                                                  media_type=rr.MediaType.MARKDOWN), static=True)
 
     def _note_start(self, t_ns: int) -> None:
         if self._t0_ns is None:

@@ -25,6 +25,7 @@ from svfdi_stream.rerun_sink import (  # noqa: E402
     ENTITY_ALARM,
     ENTITY_ALARM_LOG,
     ENTITY_ISOLATION,
+    ENTITY_ISOLATION_LEGEND,
     ENTITY_RAW,
     ENTITY_SIGMA,
     ENTITY_STATISTIC,
@@ -150,8 +151,10 @@ def test_entity_paths_and_timelines(saved):
     path, *_ = saved
     text = summary(path)
     for entity in (ENTITY_SIGMA, ENTITY_STATISTIC, ENTITY_THRESHOLD, ENTITY_ALARM, ENTITY_ISOLATION,
-                   ENTITY_ALARM_LOG, ENTITY_STREAM_LOG, ENTITY_RAW):
+                   ENTITY_ISOLATION_LEGEND, ENTITY_ALARM_LOG, ENTITY_STREAM_LOG, ENTITY_RAW):
         assert f"/{entity} " in text, entity
+    legend = read_entity(path, ENTITY_ISOLATION_LEGEND, index=None)[f"/{ENTITY_ISOLATION_LEGEND}:TextDocument:text"]
+    assert legend == [["Isolation bars: **0** k1 · **1** k2 · **2** k3 · **3** k4"]]
     lines = [ln for ln in text.splitlines() if ln.startswith(f"/{ENTITY_SIGMA} ") and "static=False" in ln]
     assert lines and all("'time'" in ln and "'window'" in ln for ln in lines)
     raw = [ln for ln in text.splitlines() if ln.startswith(f"/{ENTITY_RAW} ") and "static=False" in ln]
@@ -284,10 +287,11 @@ def test_blueprint_is_sent_with_the_recording(saved):
     def values(suffix):
         return sorted(v[0] for k, col in table.items() if k.endswith(suffix) for v in col if v is not None)
 
-    assert values("ViewBlueprint:class_identifier") == ["BarChart", "TextLog", "TimeSeries", "TimeSeries",
-                                                        "TimeSeries"]
-    assert values("ViewBlueprint:space_origin") == ["/detection", "/events", "/isolation/scores", "/raw", "/sigma"]
-    assert any("k1" in name and "k4" in name for name in values("ViewBlueprint:display_name"))
+    assert values("ViewBlueprint:class_identifier") == ["BarChart", "TextDocument", "TextLog", "TimeSeries",
+                                                        "TimeSeries", "TimeSeries"]
+    assert values("ViewBlueprint:space_origin") == ["/detection", "/events", "/isolation/legend", "/isolation/scores",
+                                                    "/raw", "/sigma"]
+    assert "Isolation score per parameter" in values("ViewBlueprint:display_name")
     assert values("TimePanelBlueprint:timeline") == ["time"]
 
 

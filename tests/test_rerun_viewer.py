@@ -1,12 +1,12 @@
-"""Look at the Rerun web viewer: serve a replay-like run, open it in headless Chromium, check it drew.
+"""Look at the Rerun web viewer: serve a replay, open it in headless Chromium, check it drew.
 
-The run is served the way ``svfdi replay --rerun-serve`` serves it (:class:`RerunSink` in serve mode: gRPC
-and the web viewer on 127.0.0.1). Chromium renders the viewer with WebGL on SwiftShader (software). The page
-is driven through the DevTools protocol (a small client over ``websockets``): the test waits until the
-viewer has drawn the plots (the statistic's and threshold's series colours appear on screen) and checks the
-screenshot is not blank; a blank page is shown to fail the same check. Without Chromium the tests skip and
-say why (the reason ``scripts/install-test-deps.sh`` recorded). ``SVFDI_UPDATE_SCREENSHOT=1`` waits for
-the picture to settle and writes it to ``docs/rerun-viewer.png``.
+The bundled chain4 k2-drop recording is replayed the way ``svfdi replay --rerun-serve`` does it
+(:class:`RerunSink` in serve mode: gRPC and the web viewer on 127.0.0.1). Chromium renders the viewer with
+WebGL on SwiftShader (software). The page is driven through the DevTools protocol (a small client over
+``websockets``): the test waits until the viewer has drawn the plots (the statistic's and threshold's series
+colours appear on screen) and checks the screenshot is not blank; a blank page is shown to fail the same
+check. Without Chromium the tests skip and say why (the reason ``scripts/install-test-deps.sh`` recorded).
+``SVFDI_UPDATE_SCREENSHOT=1`` waits for the picture to settle and writes it to ``docs/rerun-viewer.png``.
 """
 
 from __future__ import annotations
@@ -28,8 +28,7 @@ import pytest
 
 pytest.importorskip("rerun")
 
-from svfdi_stream.rerun_sink import RerunSink, rerun_executable  # noqa: E402
-from svfdi_stream.results import AlarmEvent, Hypothesis, WindowBatch  # noqa: E402
+from svfdi_stream.rerun_sink import RerunSink, feature_label, rerun_executable  # noqa: E402
 
 pytestmark = pytest.mark.browser
 
@@ -38,124 +37,30 @@ VIEWPORT = (1280, 800)
 STATISTIC_RGB = (31, 119, 180)  # the sink's series colours
 THRESHOLD_RGB = (214, 39, 40)
 
-# ---------------------------------------------------------------------- a replay-like recording
-#
-# A lightly damped 4-mode structure struck by an impulse every PERIOD_S seconds (the paper's setting). Each
-# period's free response is one window: its block Hankel (p = 4 channels, L = 10 block rows, 20 Hz) gives
-# σ_1..σ_8. Spring k2 drops by 5 % over two minutes from ONSET_S; the statistic is the sum of squared
-# z-scores of σ against the first NOMINAL windows; isolation compares Δσ with each spring's direction.
+# ---------------------------------------------------------------------- a real replay
 
-RATE_HZ = 100.0
-PERIOD_S = 5.0
-DURATION_S = 1200.0
-ONSET_S, RAMP_S, DRIFT = 600.0, 120.0, -0.05
-NOMINAL = 60
-RANK = 8
-CHANNELS = ("q1", "q2", "q3", "q4")
-PARAMETERS = ("k1", "k2", "k3", "k4")
-FREQ_HZ = np.array([0.31, 0.62, 0.93, 1.18])
-ZETA = np.array([0.004, 0.005, 0.006, 0.007])
-PHI = np.array([[0.23, 0.58, 0.66, 0.42], [0.45, 0.66, -0.23, -0.58],
-                [0.62, -0.02, -0.51, 0.60], [0.60, -0.49, 0.51, -0.37]])
-SENS = np.array([[0.45, 0.10, 0.05, 0.02], [0.20, 0.40, 0.15, 0.10],  # d ln f_mode / d ln k_param
-                 [0.10, 0.15, 0.45, 0.25], [0.05, 0.20, 0.15, 0.50]])
+ROOT = Path(__file__).resolve().parents[1]
+K2_DROP = ROOT / "recordings" / "chain4-k2-drop.mcap"  # chain4, ambient, k2 -5 % at 300 s
+CHAIN4_SIG = ROOT / "recordings" / "chain4.signature.json"
 
 
-def _free_response(theta: np.ndarray, n: int, rng: np.random.Generator | None) -> np.ndarray:
-    f = FREQ_HZ * (1 + SENS.T @ theta)
-    w = 2 * np.pi * f
-    t = np.arange(n) / RATE_HZ
-    modal = np.exp(-ZETA[:, None] * w[:, None] * t) * np.sin(w[:, None] * np.sqrt(1 - ZETA[:, None] ** 2) * t)
-    y = (PHI @ (modal / w[:, None])).T
-    if rng is not None:  # 40 dB measurement noise
-        y = y + rng.standard_normal(y.shape) * y.std(axis=0) * 10 ** (-40 / 20)
-    return y
+class _Held:
+    """Passes a replay's outputs on to ``sink`` but only flushes at the end, so the viewer keeps serving."""
 
+    def __init__(self, sink: RerunSink) -> None:
+        self.sink = sink
 
-def _hankel_sigma(y: np.ndarray, rows: int = 10) -> np.ndarray:
-    y = y[::5]
-    cols = len(y) - rows + 1
-    H = np.vstack([y[i:i + cols].T for i in range(rows)])
-    return np.linalg.svd(H, compute_uv=False)[:RANK]
+    def on_samples(self, t_ns, y) -> None:
+        self.sink.on_samples(t_ns, y)
 
+    def on_windows(self, batch) -> None:
+        self.sink.on_windows(batch)
 
-RECORDING_NAME = "chain4 k2 -5% (impulse, 40 dB)"
+    def on_event(self, event) -> None:
+        self.sink.on_event(event)
 
-
-def replay_like_recording(path: Path, *, seed: int = 7) -> dict:
-    """Write a 20-minute replay-like .rrd (σ trends, an alarm with isolation) and return what was fed."""
-    with RerunSink(mode="save", target=path, channels=CHANNELS, rank=RANK, parameters=PARAMETERS,
-                   recording_name=RECORDING_NAME) as sink:
-        return feed_replay_like(sink, seed=seed)
-
-
-def feed_replay_like(sink: RerunSink, *, seed: int = 7) -> dict:
-    """Feed a 20-minute replay-like run (σ trends, an alarm with isolation) to ``sink``; return what was fed."""
-    rng = np.random.default_rng(seed)
-    t0_ns = 1_717_000_000_000_000_000
-    n_per = int(PERIOD_S * RATE_HZ)
-    n_win = int(DURATION_S / PERIOD_S)
-    nominal_sigma = _hankel_sigma(_free_response(np.zeros(4), n_per, None))
-    directions = np.array([_hankel_sigma(_free_response(0.01 * e, n_per, None)) - nominal_sigma
-                           for e in np.eye(4)]) / 0.01  # ∂σ/∂θ_j, one row per spring
-    sigmas, ys = [], []
-    for w in range(n_win):
-        start_s = w * PERIOD_S
-        theta = np.zeros(4)
-        theta[1] = DRIFT * np.clip((start_s - ONSET_S) / RAMP_S, 0.0, 1.0)
-        y = _free_response(theta, n_per, rng)
-        ys.append(y)
-        sigmas.append(_hankel_sigma(y))
-    sigma = np.array(sigmas)
-    y_all = np.concatenate(ys)
-    mu, sd = sigma[:NOMINAL].mean(axis=0), sigma[:NOMINAL].std(axis=0, ddof=1)
-    statistic = (((sigma - mu) / sd) ** 2).sum(axis=1)
-    threshold = np.full(n_win, 1.5 * statistic[:NOMINAL].max())
-    alarm = np.zeros(n_win, bool)
-    scores = np.full((n_win, 4), np.nan)
-    events, raised, below = [], False, 0
-    index = np.arange(n_win, dtype=np.int64)
-    t_win_ns = t0_ns + ((index + 1) * PERIOD_S * 1e9).astype(np.int64)  # a window ends with its period
-    for w in range(n_win):
-        delta = sigma[w] - mu
-        cos = np.abs(directions @ delta) / (np.linalg.norm(directions, axis=1) * np.linalg.norm(delta))
-        drift = directions @ delta / (directions ** 2).sum(axis=1)
-        hyps = tuple(sorted((Hypothesis(p, float(s / cos.sum()), float(d))
-                             for p, s, d in zip(PARAMETERS, cos, drift, strict=True)), key=lambda h: -h.score))
-        if not raised and statistic[w] > threshold[w]:
-            raised, below = True, 0
-            events.append(AlarmEvent("raised", int(t_win_ns[w]), w, float(statistic[w]), float(threshold[w]),
-                                     onset_ns=int(t0_ns + ONSET_S * 1e9), isolation=hyps))
-        elif raised:
-            below = below + 1 if statistic[w] <= threshold[w] else 0
-            if below >= 5:
-                raised = False
-                events.append(AlarmEvent("cleared", int(t_win_ns[w]), w, float(statistic[w]),
-                                         float(threshold[w]), isolation=hyps))
-        alarm[w] = raised
-        if raised:
-            scores[w] = [next(h.score for h in hyps if h.parameter == p) for p in PARAMETERS]
-    t_samples = t0_ns + (np.arange(len(y_all)) * 1e9 / RATE_HZ).astype(np.int64)
-    for w in range(0, n_win, 12):  # a replay hands over a minute at a time
-        sl = slice(w, w + 12)
-        s = slice(w * n_per, min(w + 12, n_win) * n_per)
-        sink.on_samples(t_samples[s], y_all[s])
-        sink.on_windows(WindowBatch(t_ns=t_win_ns[sl], index=index[sl], sigma=sigma[sl],
-                                    statistic=statistic[sl], threshold=threshold[sl], alarm=alarm[sl],
-                                    scores=scores[sl], parameters=PARAMETERS))
-        for e in events:
-            if t_win_ns[sl][0] <= e.t_ns <= t_win_ns[sl][-1]:
-                sink.on_event(e)
-    sink.flush()
-    return {"events": events, "statistic": statistic, "threshold": threshold}
-
-
-def test_replay_like_recording_has_an_isolated_alarm(tmp_path):
-    fed = replay_like_recording(tmp_path / "run.rrd")
-    raised = [e for e in fed["events"] if e.kind == "raised"]
-    assert raised, "the synthetic fault should raise an alarm"
-    assert raised[0].t_ns > 1_717_000_000_000_000_000 + ONSET_S * 1e9
-    assert raised[0].isolation[0].parameter == "k2"
+    def close(self) -> None:
+        self.sink.flush()
 
 
 # ---------------------------------------------------------------------- processes
@@ -214,14 +119,26 @@ def rerun_config(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def served_viewer(rerun_config, chromium):
-    """What ``--rerun-serve`` runs (gRPC and web viewer on 127.0.0.1) holding a replay-like run; yields the URL."""
-    sink = RerunSink(mode="serve", channels=CHANNELS, rank=RANK, parameters=PARAMETERS,
-                     recording_name=RECORDING_NAME, grpc_port=0, web_port=0)
+    """``svfdi replay --rerun-serve`` on the bundled k2-drop recording (gRPC and web viewer on 127.0.0.1)."""
+    if not (K2_DROP.is_file() and CHAIN4_SIG.is_file()):
+        pytest.skip("the bundled chain4 recording and signature are missing")
+    from svfdi_stream.replay import replay_file
+
+    served: list[RerunSink] = []
+
+    def serve(monitor, recording):
+        served.append(RerunSink(mode="serve", channels=recording.channels, rank=monitor.rank,
+                                parameters=monitor.parameters, feature_label=feature_label(monitor.config),
+                                recording_name=K2_DROP.stem, grpc_port=0, web_port=0))
+        return _Held(served[0])
+
     try:
-        feed_replay_like(sink)
-        yield sink.web_url
+        result = replay_file(K2_DROP, CHAIN4_SIG, extra_sinks=[serve])
+        assert result.summary["alarms"], "the k2 drop should raise an alarm"
+        yield served[0].web_url
     finally:
-        sink.close()
+        for sink in served:
+            sink.close()
 
 
 # ---------------------------------------------------------------------- a small DevTools client
