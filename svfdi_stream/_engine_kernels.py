@@ -132,15 +132,18 @@ def _ritz(A, theta, V):
 
 
 @njit(**JIT)
-def _expand_step(G, Q, Z, A, S, theta, V, ritz):
+def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
     """One block Rayleigh-Ritz step on span[U, W], W = orth(residuals G U - U (Uᵀ G U)).
 
     U = Q V (the Ritz vectors) when ``ritz``, else U = Q. GU = Z V (or Z) is already known, so the only
-    O(n² m) work is G W; the m best Ritz vectors of the 2m-space become the new Q (with Z = G Q, A = Qᵀ Z and
-    S = Zᵀ Z recomputed from them). This is one step of block Lanczos restarted at m vectors: far faster
-    convergence than orthogonal iteration for the same product. W is orthogonalised against U twice before
-    its QR (once more around a second QR when that is not enough); returns False (state untouched) when W is
-    still not orthogonal to U to round-off, so that the caller uses plain orthogonal iteration instead.
+    O(n² k) work is G W; the m best Ritz vectors of the (m + k)-space become the new Q (with Z = G Q,
+    A = Qᵀ Z and S = Zᵀ Z recomputed from them): one step of block Lanczos restarted at m vectors, far faster
+    convergence than orthogonal iteration for the same product. k = m, or with ``sketch`` W only spans
+    R Ω (Ω is m × k, k < m): the residual of a window that moved by h samples has rank about 2h (each
+    sample changes G by a aᵀ - b bᵀ), so a few directions carry most of it at n² k instead of n² m.
+    W is orthogonalised against U twice before its QR (once more around a second QR when that is not
+    enough); returns False (state untouched) when W is still not orthogonal to U to round-off, so that the
+    caller uses plain orthogonal iteration instead.
     """
     n, m = Q.shape
     if ritz:
@@ -152,9 +155,12 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz):
     T11 = np.dot(U.T, GU)
     T11 = 0.5 * (T11 + T11.T)
     R = GU - np.dot(U, T11)
+    if sketch:
+        R = np.dot(R, Om)
+    k = R.shape[1]
     R -= np.dot(U, np.dot(U.T, R))
     R -= np.dot(U, np.dot(U.T, R))
-    for j in range(m):  # unit columns: the QR then sees the directions, not the (very unequal) residual sizes
+    for j in range(k):  # unit columns: the QR then sees the directions, not the (very unequal) residual sizes
         nr = 0.0
         for i in range(n):
             nr += R[i, j] * R[i, j]
@@ -171,16 +177,17 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz):
         if np.max(np.abs(np.dot(U.T, W))) > 1e3 * EPS:
             return False
     GW = np.dot(G, W)
-    T = np.empty((2 * m, 2 * m))
+    mk = m + k
+    T = np.empty((mk, mk))
     T[:m, :m] = T11
     C = np.dot(GU.T, W)
     T[:m, m:] = C
     T[m:, :m] = C.T
     T[m:, m:] = np.dot(W.T, GW)
     ev, Y = np.linalg.eigh(0.5 * (T + T.T))
-    Yt = np.empty((2 * m, m))
-    for k in range(m):
-        Yt[:, k] = Y[:, 2 * m - 1 - k]
+    Yt = np.empty((mk, m))
+    for j in range(m):
+        Yt[:, j] = Y[:, mk - 1 - j]
     Y1 = np.ascontiguousarray(Yt[:m])
     Y2 = np.ascontiguousarray(Yt[m:])
     Q[:, :] = np.dot(U, Y1) + np.dot(W, Y2)
@@ -191,9 +198,9 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz):
     # Q holds Ritz vectors now: A is diagonal to round-off (its off-diagonal part, O(ε θ_1), moves the
     # eigenvalues by less than the certificate's round-off allowance), so the Ritz pairs are (diag A, I)
     V[:, :] = 0.0
-    for k in range(m):
-        theta[k] = A[k, k]
-        V[k, k] = 1.0
+    for j in range(m):
+        theta[j] = A[j, j]
+        V[j, j] = 1.0
     return True
 
 
@@ -297,6 +304,7 @@ def update_kernel(
     za = np.empty(m)
     zb = np.empty(m)
     sig = np.empty(r)
+    Om = np.empty((m, min(m, 2 * hop + 2)))
     n_out = 0
     for k in range(y.shape[0]):
         t = ist[I_T]
@@ -408,7 +416,14 @@ def update_kernel(
             if ist[I_STEPPED] > 0 and ist[I_STEPPED] % 16 != 0 and n >= 2 * m:
                 _assemble_gram(hist, s, p, L, G)
                 have_g = True
-                if _expand_step(G, Q, Z, A, S, theta, V, False):
+                sketch = 2 * hop + 2 < m
+                if sketch:
+                    for i in range(m):  # Ω = [Qᵀa, Qᵀb of the last sample, fixed well-spread columns]
+                        Om[i, 0] = alpha[i]
+                        Om[i, 1] = beta[i]
+                        for c in range(2, Om.shape[1]):
+                            Om[i, c] = np.cos(0.7548776662466927 * (i + 1) * (c + 1) + 0.5698402909980532 * c)
+                if _expand_step(G, Q, Z, A, S, theta, V, False, Om, sketch):
                     ist[I_ITERS] += 1
                     fresh = True
                     stepped = True
@@ -434,7 +449,7 @@ def update_kernel(
                     _assemble_gram(hist, s, p, L, G)
                     _refresh_products(G, Q, Z, A, S)
                     fst[F_MASS_Z] = 0.0
-                elif n >= 2 * m and _expand_step(G, Q, Z, A, S, theta, V, True):
+                elif n >= 2 * m and _expand_step(G, Q, Z, A, S, theta, V, True, Om, False):
                     # Z = G Q still carries the round-off of its sliding updates: F_MASS_Z stays
                     ist[I_ITERS] += 1
                     fresh = True

@@ -210,12 +210,16 @@ class WindowSVD:
         sigma : ndarray, shape (n_windows, r)
             Largest first; a row of NaN for a window that contains a non-finite sample.
         """
-        y = np.asarray(block, dtype=np.float64)
-        if y.ndim == 1 and self.channels == 1:
-            y = y[:, None]
+        y = block
+        if not (  # the common case needs no conversion: skip the calls (this is per-window latency at hop 1)
+            type(y) is np.ndarray and y.dtype == np.float64 and y.ndim == 2 and y.flags.c_contiguous
+        ):
+            y = np.asarray(block, dtype=np.float64)
+            if y.ndim == 1 and self.channels == 1:
+                y = y[:, None]
+            y = np.ascontiguousarray(y)
         if y.ndim != 2 or y.shape[1] != self.channels:
             raise DataError(f"block must have shape (n, {self.channels}), got {np.shape(block)}", field="block")
-        y = np.ascontiguousarray(y)
         n = y.shape[0]
         out = np.empty((self._count_windows(n), self.rank))
         if n:
