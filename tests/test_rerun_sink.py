@@ -557,3 +557,52 @@ def test_cost_benchmark_smoke(capsys):
     spec.loader.exec_module(bench)
     assert bench.main(["--quick"]) == 0
     assert "MB" in capsys.readouterr().out
+
+
+def test_connect_streams_to_a_running_rerun_server(tmp_path, rerun_cli_env):
+    """``--rerun-connect URL``: a ``rerun --save`` server on 127.0.0.1 receives the whole run."""
+    import signal
+    import socket
+    import time
+    import warnings
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    got = tmp_path / "received.rrd"
+    server = subprocess.Popen([rerun_executable(), "--save", str(got), "--bind", "127.0.0.1", "--port", str(port)],
+                              env=rerun_cli_env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            with socket.socket() as probe:
+                if probe.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            assert server.poll() is None and time.monotonic() < deadline, "rerun --save did not start"
+            time.sleep(0.1)
+        batches, events, samples = make_run()
+        with RerunSink(mode="connect", target=f"rerun+http://127.0.0.1:{port}/proxy", channels=CHANNELS,
+                       rank=RANK, parameters=PARAMETERS) as sink:
+            feed(sink, batches, events, samples)
+        n = sum(len(b) for b in batches)
+        with warnings.catch_warnings():  # the file has no footer until the server stops: "legacy format"
+            warnings.simplefilter("ignore")
+            while time.monotonic() < deadline:  # the server writes as it receives
+                try:
+                    if len(_rows(got, ENTITY_SIGMA, "Scalars:scalars")) == n:
+                        break
+                except Exception:  # noqa: BLE001 - the file is still being written
+                    pass
+                time.sleep(0.2)
+            assert [w for w, _ in _rows(got, ENTITY_SIGMA, "Scalars:scalars")] == cat(batches, "index").tolist()
+    finally:
+        for sig in (signal.SIGINT, signal.SIGKILL):
+            try:
+                os.killpg(server.pid, sig)
+                server.wait(timeout=5)
+                break
+            except ProcessLookupError:
+                break
+            except subprocess.TimeoutExpired:
+                continue
