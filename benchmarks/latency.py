@@ -34,19 +34,21 @@ def markdown(report: dict, command: str) -> str:
         "median/p99: one `update` call completing one window (streaming latency incl. the Python wrapper); "
         "baseline: rebuild the Hankel + `numpy.linalg.svd(compute_uv=False)`; batch x: baseline over the "
         "per-window time when fed large blocks; samples/s: large blocks, summed over processes; x1proc: "
-        "2-process throughput over 1-process; max_rel_err: max |σ̂-σ|/σ_1 against the baseline on the "
+        "2-process throughput over 1-process; CPU speedup: the same ratio from thread CPU times (less "
+        "disturbed by other load); max_rel_err: max |σ̂-σ|/σ_1 against the baseline on the "
         "checked windows.",
         "",
-        "| workload | hop | proc | median µs | p99 µs | baseline µs | speedup | target | batch x | svds µs "
-        "| max_rel_err | checked | samples/s | x1proc | steps/win | fallbacks | RSS MB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| workload | hop | proc | median µs | p99 µs | baseline µs | speedup | target | CPU speedup | batch x "
+        "| svds µs | max_rel_err | checked | samples/s | x1proc | steps/win | fallbacks | RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for d in report["results"]:
         tgt = f"{TARGETS[d['workload']]:g}x" if d["hop"] == 1 and d["processes"] == 1 else ""
         ratio = d.get("throughput_ratio")
         lines.append(
             f"| {d['workload']} | {d['hop']} | {d['processes']} | {d['median_us']:.1f} | {d['p99_us']:.1f} "
-            f"| {d['baseline_median_us']:.0f} | {d['speedup']:.1f} | {tgt} | {d['batch_speedup']:.1f} "
+            f"| {d['baseline_median_us']:.0f} | {d['speedup']:.1f} | {tgt} | {d['speedup_cpu']:.1f} "
+            f"| {d['batch_speedup']:.1f} "
             f"| {d['svds_median_us']:.0f} | {d['max_rel_err']:.1e} | {d['checked']} | {d['samples_per_s']:.0f} "
             f"| {'' if ratio is None else f'{ratio:.2f}'} | {d['steps_per_window']:.2f} "
             f"| {d['fallback_share']:.2%} | {d['peak_rss_mb']:.0f} |"

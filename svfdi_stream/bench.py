@@ -9,7 +9,8 @@ process and as two independent streams on two processes. Per run:
 - ``samples_per_s``: samples consumed per second in large blocks (summed over the processes);
 - ``baseline_median_us``: rebuilding the window's Hankel and ``numpy.linalg.svd(compute_uv=False)``,
   ``svds_median_us``: the same with ``scipy.sparse.linalg.svds(k=r)``, both in the same processes;
-- ``speedup`` = baseline_median_us / median_us; ``max_rel_err``: max |σ̂_i - σ_i| / σ_1 over the checked
+- ``speedup`` = baseline_median_us / median_us (``speedup_cpu``: the same from thread CPU time, less
+  disturbed by other load on shared cores); ``max_rel_err``: max |σ̂_i - σ_i| / σ_1 over the checked
   windows (``checked``), against that exact baseline; ``peak_rss_mb``: peak resident memory of a
   measuring process.
 
@@ -131,13 +132,17 @@ def measure(run: Run, barrier: object | None = None) -> dict:
         barrier.wait()
     # ---- latency: one update call per window ----
     lat = np.empty(n_lat)
+    lat_cpu = np.empty(n_lat)
     sig = np.empty((n_lat, r))
     clock = time.perf_counter_ns
+    cpu = time.thread_time_ns  # CPU time of this thread: less sensitive to other load on shared cores
     for w in range(n_lat):
         blk = y[pos : pos + h]
+        c0 = cpu()
         t0 = clock()
         out = eng.update(blk)
         lat[w] = clock() - t0
+        lat_cpu[w] = cpu() - c0
         sig[w] = out[0]
         pos += h
     # ---- throughput: large blocks ----
@@ -152,12 +157,15 @@ def measure(run: Run, barrier: object | None = None) -> dict:
     # ---- baseline (and the reference values) on evenly spread latency windows ----
     idx = np.unique(np.linspace(0, n_lat - 1, max(1, run.checked)).astype(int))
     base = np.empty(idx.size)
+    base_cpu = np.empty(idx.size)
     err = 0.0
     for j, w in enumerate(idx):
         end = N - 1 + (warm + w) * h
+        c1 = cpu()
         t1 = clock()
         s = np.linalg.svd(_hankel(y[end - N + 1 : end + 1], L, K), compute_uv=False)
         base[j] = clock() - t1
+        base_cpu[j] = cpu() - c1
         err = max(err, float(np.max(np.abs(sig[w] - s[:r])) / s[0]))
     sv = np.empty(max(1, run.svds))
     for j in range(sv.size):
@@ -168,6 +176,8 @@ def measure(run: Run, barrier: object | None = None) -> dict:
     st = eng.state
     return {
         "lat_ns": lat,
+        "lat_cpu_ns": lat_cpu,
+        "base_cpu_ns": base_cpu,
         "batch_s": t_batch,
         "batch_samples": n_b,
         "base_ns": base,
@@ -186,6 +196,8 @@ def _combine(run: Run, parts: list[dict]) -> dict:
     lat = np.concatenate([d["lat_ns"] for d in parts]) / 1e3
     base = np.concatenate([d["base_ns"] for d in parts]) / 1e3
     sv = np.concatenate([d["svds_ns"] for d in parts]) / 1e3
+    lat_cpu = float(np.median(np.concatenate([d["lat_cpu_ns"] for d in parts]))) / 1e3
+    base_cpu = float(np.median(np.concatenate([d["base_cpu_ns"] for d in parts]))) / 1e3
     med = float(np.median(lat))
     base_med = float(np.median(base))
     batch_us = float(np.mean([d["batch_s"] / (d["batch_samples"] / run.hop) for d in parts])) * 1e6
@@ -200,6 +212,8 @@ def _combine(run: Run, parts: list[dict]) -> dict:
         "peak_rss_mb": round(max(d["peak_rss_mb"] for d in parts), 1),
         "batch_us": round(batch_us, 2), "batch_speedup": round(base_med / batch_us, 2),
         "svds_median_us": round(float(np.median(sv)), 1),
+        "median_cpu_us": round(lat_cpu, 2), "baseline_median_cpu_us": round(base_cpu, 1),
+        "speedup_cpu": round(base_cpu / max(lat_cpu, 1e-3), 2),
         "checked": sum(d["checked"] for d in parts), "hankel_rows": p * L,
         "fallback_share": round(sum(d["fallbacks"] for d in parts) / max(windows, 1), 4),
         "steps_per_window": round(sum(d["iterations"] for d in parts) / max(windows, 1), 3),

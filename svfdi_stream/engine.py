@@ -87,7 +87,7 @@ class WindowSVD:
     vectors : bool
         Also keep the top-r left singular vectors of the last window (``last_left_vectors``).
     guard : int, optional
-        Guard directions g tracked beyond r (default min(4, max(2, r // 2)), limited by min(pL, K) - r).
+        Guard directions g tracked beyond r (default max(2, min(5, r // 2 + 1)), limited by min(pL, K) - r).
     tol : float, optional
         Certified error bound of the fast path, relative to σ_1 (default ``config.ENGINE_TOL``).
     refresh : int, optional
@@ -126,7 +126,7 @@ class WindowSVD:
             raise ConfigError(f"method must be 'fast' or 'exact', got {method!r}", field="method")
         if not isinstance(vectors, bool | np.bool_):
             raise ConfigError(f"vectors must be a bool, got {vectors!r}", field="vectors")
-        g = min(4, max(2, r // 2)) if guard is None else _int_arg(guard, "guard", 0)
+        g = max(2, min(5, r // 2 + 1)) if guard is None else _int_arg(guard, "guard", 0)
         g = min(g, n_max - r)
         tol = config.ENGINE_TOL if tol is None else tol
         if isinstance(tol, bool) or not isinstance(tol, float | int) or not 0.0 < float(tol) < 1.0:
