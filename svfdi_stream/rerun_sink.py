@@ -485,10 +485,10 @@ class RerunSink:
         rr = self._rr
         self._note_start(event.t_ns)
         t0 = self._t0_ns if self._t0_ns is not None else event.t_ns
-        self.rec.reset_time()
-        self.rec.set_time(TIMELINE_TIME, timestamp=np.datetime64(int(event.t_ns), "ns"))
+        # sent as a one-row column, so the row has only the recording's timelines (no wall-clock log_time)
+        indexes = [rr.TimeColumn(TIMELINE_TIME, timestamp=_timestamps(np.array([event.t_ns])))]
         if isinstance(event, AlarmEvent):
-            self.rec.set_time(TIMELINE_WINDOW, sequence=int(event.window))
+            indexes.append(rr.TimeColumn(TIMELINE_WINDOW, sequence=[int(event.window)]))
             at = (event.t_ns - t0) / 1e9
             onset = "" if event.onset_ns is None else f"; onset ≈ {(event.onset_ns - t0) / 1e9:.1f} s"
             if event.kind == "raised":
@@ -499,11 +499,11 @@ class RerunSink:
                 text = (f"Alarm cleared at {at:.1f} s (window {event.window}): statistic {event.statistic:.3g} "
                         f"≤ threshold {event.threshold:.3g}{onset}; isolation: {_format_isolation(event.isolation)}")
                 level = rr.TextLogLevel.INFO
-            self.rec.log(ENTITY_ALARM_LOG, rr.TextLog(text, level=level), strict=True)
+            entity = ENTITY_ALARM_LOG
         else:
-            self.rec.log(ENTITY_STREAM_LOG, rr.TextLog(f"{event.kind}: {event.message}", level=rr.TextLogLevel.WARN),
-                         strict=True)
-        self.rec.reset_time()
+            text, level, entity = f"{event.kind}: {event.message}", rr.TextLogLevel.WARN, ENTITY_STREAM_LOG
+        self.rec.send_columns(entity, indexes=indexes, columns=rr.TextLog.columns(text=[text], level=[level]),
+                              strict=True)
 
     def flush(self) -> None:
         """Send everything buffered (windows and complete raw buckets)."""
