@@ -5,13 +5,15 @@ Run from the repository root::
     python benchmarks/fleet_scaling.py                # 20 recordings of 30 min, results in benchmarks/results/
     python benchmarks/fleet_scaling.py --quick        # smoke run: 4 short recordings, nothing written
 
-What is measured (wall clock, ``--repeat`` rounds of the three runs side by side, clusters started and warmed up
+What is measured (wall clock, ``--repeat`` rounds of the four runs side by side, clusters started and warmed up
 beforehand so start-up and compilation are not counted):
 
 - ``sequential``: ``replay_file`` on each recording in turn in this process, writing the same output
   MCAPs (what a loop of ``svfdi replay -o`` costs without the interpreter start-ups);
 - ``1``, ``2``: ``replay_many`` of the same recordings, with outputs, on a local cluster of n workers
   (each run connects a client to the warm cluster: that is counted);
+- ``pool2``, the control: the same replays on a ``multiprocessing`` pool of 2 plain processes, no Dask,
+  for what the shared machine gives two processes at that moment;
 - ``speedup``: the median over the rounds of time(1 worker) / time(2 workers);
 - ``overhead_per_file_ms``: the scheduler's round trip per task, from ``replay_many`` of a replay function
   that does nothing (submit, signature dependency, result back, bookkeeping), on 2 workers; and
@@ -112,44 +114,79 @@ def run_fleet(client, paths: list[str], signature_path: str, outdir: Path) -> tu
     return seconds, cpu, report
 
 
-def measure(paths: list[str], signature_path: str, folder: Path, repeat: int) -> dict:
-    """Rounds of (sequential, 1 worker, 2 workers), the order rotated each round, both clusters kept warm.
+_POOL_SIGNATURE: dict = {}
 
-    The machine is shared, so its load moves between runs: the runs of one round are side by side, and the
-    speed-up is the median of the per-round ratios.
+
+def _pool_replay(job: tuple[str, str, str]) -> float:
+    """In a plain worker process: replay one recording with its output; the CPU seconds it took."""
+    from svfdi_stream.replay import replay_file
+    from svfdi_stream.signature import Signature
+
+    path, signature_path, output = job
+    c0 = _cpu_s()
+    if signature_path not in _POOL_SIGNATURE:
+        _POOL_SIGNATURE[signature_path] = Signature.load(signature_path)
+    replay_file(path, _POOL_SIGNATURE[signature_path], output=output)
+    return _cpu_s() - c0
+
+
+def run_pool(pool, paths: list[str], signature_path: str, outputs: list[str]) -> tuple[float, float]:
+    """Wall and CPU seconds of the recordings replayed by a pool of plain processes (no Dask)."""
+    t0 = time.perf_counter()
+    cpu = pool.map(_pool_replay, [(p, signature_path, o) for p, o in zip(paths, outputs, strict=True)], chunksize=1)
+    return time.perf_counter() - t0, float(sum(cpu))
+
+
+def measure(paths: list[str], signature_path: str, folder: Path, repeat: int) -> dict:
+    """Rounds of (sequential, 1 worker, 2 workers, 2 plain processes), the order rotated each round.
+
+    Both clusters and the process pool are started and warmed up first. The machine is shared, so its
+    load moves between runs: the runs of one round are side by side, and a speed-up is the median of the
+    per-round ratios. The pool of two plain processes (``multiprocessing``, no Dask) is the control: what
+    two processes get out of the machine at that moment.
     """
+    import multiprocessing
+
     from svfdi_stream import fleet
     from svfdi_stream.signature import Signature
 
     signature = Signature.load(signature_path)
-    seq_out = folder / "sequential"
-    seq_out.mkdir(parents=True, exist_ok=True)
-    outputs = fleet.output_names(paths, seq_out.resolve())
-    run_sequential(paths[:1], signature, outputs[:1])  # warm-up
-    times: dict[str, list[float]] = {"sequential": [], "1": [], "2": []}
-    cpu_s: dict[str, list[float]] = {"sequential": [], "1": [], "2": []}
+    outs = {}
+    for name in ("sequential", "pool"):
+        (folder / name).mkdir(parents=True, exist_ok=True)
+        outs[name] = fleet.output_names(paths, (folder / name).resolve())
+    run_sequential(paths[:1], signature, outs["sequential"][:1])  # warm-up
+    names = ["sequential", "1", "2", "pool2"]
+    times: dict[str, list[float]] = {k: [] for k in names}
+    cpu_s: dict[str, list[float]] = {k: [] for k in names}
     per_file: list[list[float]] = []
-    with fleet.connect(workers=1) as one, fleet.connect(workers=2) as two:
-        clusters = {"1": one, "2": two}
-        for c in clusters.values():
-            c.run(_warm, paths[0], signature_path)
-        reports: dict[str, dict] = {}
-        for r in range(repeat):
-            order = ["sequential", "1", "2"]
-            order = order[r % 3:] + order[:r % 3]
-            for name in order:
-                if name == "sequential":
-                    c0 = _cpu_s()
-                    seconds, files, summaries = run_sequential(paths, signature, outputs)
-                    cpu = _cpu_s() - c0
-                    per_file.append(files)
-                else:
-                    seconds, cpu, reports[name] = run_fleet(clusters[name], paths, signature_path,
-                                                            folder / f"out{name}")
-                times[name].append(seconds)
-                cpu_s[name].append(cpu)
-            print(f"round {r + 1}/{repeat}: " + ", ".join(f"{k} {v[-1]:.2f} s" for k, v in times.items())
-                  + f"; load {os.getloadavg()[0]:.1f}", file=sys.stderr)
+    pool = multiprocessing.get_context("spawn").Pool(2)
+    try:
+        pool.map(_pool_replay, [(paths[0], signature_path, outs["pool"][0])] * 2, chunksize=1)  # warm-up
+        with fleet.connect(workers=1) as one, fleet.connect(workers=2) as two:
+            clusters = {"1": one, "2": two}
+            for c in clusters.values():
+                c.run(_warm, paths[0], signature_path)
+            reports: dict[str, dict] = {}
+            for r in range(repeat):
+                order = names[r % len(names):] + names[:r % len(names)]
+                for name in order:
+                    if name == "sequential":
+                        c0 = _cpu_s()
+                        seconds, files, summaries = run_sequential(paths, signature, outs["sequential"])
+                        cpu = _cpu_s() - c0
+                        per_file.append(files)
+                    elif name == "pool2":
+                        seconds, cpu = run_pool(pool, paths, signature_path, outs["pool"])
+                    else:
+                        seconds, cpu, reports[name] = run_fleet(clusters[name], paths, signature_path,
+                                                                folder / f"out{name}")
+                    times[name].append(seconds)
+                    cpu_s[name].append(cpu)
+                print(f"round {r + 1}/{repeat}: " + ", ".join(f"{k} {v[-1]:.2f} s" for k, v in times.items())
+                      + f"; load {os.getloadavg()[0]:.1f}", file=sys.stderr)
+    finally:
+        pool.terminate()
     return {"times": times, "cpu_s": cpu_s, "per_file": per_file, "summaries": summaries, "reports": reports}
 
 
@@ -223,7 +260,7 @@ def markdown(result: dict) -> str:
     o = result["overhead"]
     c = result["identical_to_sequential"]["2"]
     rows = [("sequential `replay_file`, one process", "sequential"), ("`replay_many`, 1 worker", "1"),
-            ("`replay_many`, 2 workers", "2")]
+            ("`replay_many`, 2 workers", "2"), ("control: 2 plain processes (`multiprocessing`, no Dask)", "pool2")]
     lines = [
         "# Fleet replay scaling",
         "",
@@ -231,7 +268,7 @@ def markdown(result: dict) -> str:
         f"dask {result['machine']['dask']}, a machine shared with other work.",
         f"{files} chain4 recordings of {result['duration_s']:g} s at 100 Hz, "
         f"{result['samples'] / 1e6:.1f} M samples in all (every other one with a k2 drop), outputs written; "
-        f"{result['repeat']} rounds of the three runs side by side (order rotated), warm clusters.",
+        f"{result['repeat']} rounds of the four runs side by side (order rotated), warm clusters and pool.",
         "",
         "| run | median wall time (s) | per file (s) | CPU time (s) | cores busy | all runs, wall (s) |",
         "|---|---:|---:|---:|---:|---|",
@@ -240,11 +277,14 @@ def markdown(result: dict) -> str:
           for label, k in rows),
         "",
         "CPU time: user + system of the worker processes and the client together (of this process for the "
-        "sequential loop); cores busy: CPU time / wall time. On a machine with other work running, 2 workers "
-        "get fewer than 2 cores and the wall-time speed-up shows it; the CPU time shows what the fleet costs.",
+        "sequential loop; of the replays for the plain processes); cores busy: CPU time / wall time. On a "
+        "machine with other work running, 2 workers get fewer than 2 cores and the wall-time speed-up shows "
+        "it; the CPU time shows what the fleet costs.",
         "",
         f"**Speed-up 2 vs 1 workers: {result['speedup']:.2f}x** (median of the per-round ratios; target >= 1.7x); "
-        f"2 workers vs the sequential loop: {result['speedup_vs_sequential']:.2f}x.",
+        f"2 workers vs the sequential loop: {result['speedup_vs_sequential']:.2f}x. Control, what the machine "
+        f"gave two processes in the same rounds: 2 plain processes vs the sequential loop "
+        f"{result['control_speedup']:.2f}x.",
         "",
         f"Scheduler overhead per file: {o['per_file_ms']:.1f} ms per task with a replay that does nothing "
         f"({o['tasks']} tasks, 2 workers, the signature of {o['signature_pickled_bytes'] / 1e6:.1f} MB pickled "
@@ -266,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--files", type=int, default=20)
     parser.add_argument("--duration", type=float, default=1800.0, help="seconds per recording")
     parser.add_argument("--nominal", type=float, default=1200.0, help="seconds of nominal data for the signature")
-    parser.add_argument("--repeat", type=int, default=5, help="rounds of the three runs")
+    parser.add_argument("--repeat", type=int, default=5, help="rounds of the four runs")
     parser.add_argument("--quick", action="store_true", help="smoke run: 4 short recordings, nothing written")
     parser.add_argument("-o", "--output", default=str(RESULTS / "fleet_scaling"),
                         help="results path without suffix (.json and .md are written)")
@@ -303,6 +343,8 @@ def main(argv: list[str] | None = None) -> int:
                        for k, v in times.items()},
         "sequential_per_file_s": m["per_file"],
         "speedup": statistics.median(a / b for a, b in zip(times["1"], times["2"], strict=True)),
+        "control_speedup": statistics.median(a / b for a, b in zip(times["sequential"], times["pool2"],
+                                                                   strict=True)),
         "speedup_vs_sequential": statistics.median(a / b for a, b in zip(times["sequential"], times["2"],
                                                                          strict=True)),
         "overhead": overhead,
