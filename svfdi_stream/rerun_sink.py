@@ -21,16 +21,14 @@ A default blueprint lays out the views; it is sent with the recording so a viewe
 
 Modes: ``save`` writes an .rrd file; ``spawn`` starts the native viewer (needs a display); ``serve``
 hosts a gRPC server and a web viewer on 127.0.0.1 only and prints the URL to open; ``connect`` streams
-to a running viewer or server at a ``rerun+http://…/proxy`` URL.
+to a running viewer or server at a ``rerun+http://…/proxy`` URL. Starting viewers and reaching them:
+:mod:`svfdi_stream.rerun_viewer`.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import shutil
-import signal
-import socket
 import subprocess
 import sys
 import time
@@ -41,7 +39,18 @@ from typing import Literal
 
 import numpy as np
 
-from svfdi_stream.errors import ConfigError, DataError, SvfdiError
+from svfdi_stream.errors import ConfigError, DataError
+from svfdi_stream.rerun_viewer import (
+    ViewerError,
+    free_port,
+    has_display,
+    port_in_use,
+    rerun_executable,
+    start_web_viewer,
+    stop_process,
+    wait_for_port,
+    web_viewer_url,
+)
 from svfdi_stream.results import AlarmEvent, StreamEvent, WindowBatch
 
 Mode = Literal["save", "spawn", "serve", "connect"]
@@ -64,55 +73,9 @@ TIMELINE_TIME = "time"
 TIMELINE_WINDOW = "window"
 
 
-class ViewerError(SvfdiError, RuntimeError):
-    """A Rerun viewer or server that cannot be started or reached (no display, port in use, no binary)."""
-
-
-def rerun_executable() -> str | None:
-    """Path of the real ``rerun`` binary shipped with rerun-sdk (not the venv's Python shim), or None."""
-    try:
-        import rerun_cli
-    except ImportError:  # pragma: no cover - rerun-sdk always ships it
-        return shutil.which("rerun")
-    exe = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
-    return str(exe) if exe.is_file() else shutil.which("rerun")
-
-
 def feature_label(config: dict) -> str:
     """How the tracked feature is named in series names, from a monitor's ``config``: σ or tan θ."""
     return "tan θ" if config.get("feature") == "subspace" else "σ"
-
-
-def web_viewer_url(web_port: int, grpc_url: str) -> str:
-    """The address that opens the web viewer on ``grpc_url``."""
-    return f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(grpc_url, safe='')}"
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _port_in_use(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.settimeout(0.2)
-        return s.connect_ex(("127.0.0.1", port)) == 0
-
-
-def _wait_for_port(port: int, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if _port_in_use(port):
-            return True
-        time.sleep(0.05)
-    return False
-
-
-def _has_display() -> bool:
-    if sys.platform.startswith("linux"):
-        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-    return True
 
 
 def _timestamps(t_ns: np.ndarray) -> np.ndarray:
@@ -317,7 +280,7 @@ class RerunSink:
             self._serve(grpc_port, web_port)
 
     def _spawn(self, port: int) -> None:
-        if not _has_display():
+        if not has_display():
             raise ViewerError(
                 "cannot start the native Rerun viewer: no display (DISPLAY and WAYLAND_DISPLAY are unset); "
                 "use --rerun-serve for a browser or --rerun-save OUT.rrd",
@@ -326,37 +289,29 @@ class RerunSink:
         exe = rerun_executable()
         if exe is None:
             raise ViewerError("cannot start the native Rerun viewer: no rerun executable found", field="--rerun-spawn")
-        already_running = _port_in_use(port)
+        already_running = port_in_use(port)
         self._rr.spawn(port=port, connect=True, executable_path=exe, default_blueprint=self.blueprint,
                        recording=self.rec)
-        if not already_running and not _wait_for_port(port, 10.0):
+        if not already_running and not wait_for_port(port, 10.0):
             raise ViewerError(f"the native Rerun viewer did not start (nothing listens on port {port})",
                               field="--rerun-spawn")
         self.url = f"rerun+http://127.0.0.1:{port}/proxy"
 
     def _serve(self, grpc_port: int, web_port: int) -> None:
         rr = self._rr
-        grpc_port = grpc_port or _free_port()
-        web_port = web_port or _free_port()
+        grpc_port = grpc_port or free_port()
+        web_port = web_port or free_port()
+        if web_port == grpc_port:
+            web_port = free_port()
         for port, what in ((grpc_port, "gRPC"), (web_port, "web viewer")):
-            if _port_in_use(port):
+            if port_in_use(port):
                 raise ViewerError(f"cannot serve the Rerun {what} on 127.0.0.1:{port}: the port is in use",
                                   field="--rerun-serve")
         # The SDK's own web-viewer server binds every interface; the CLI's binds where it is told. So the
         # data are served from this process (gRPC, loopback) and the viewer's files by a `rerun` child.
         self.rec.set_sinks(rr.GrpcServerSink(bind_ip="127.0.0.1", port=grpc_port), default_blueprint=self.blueprint)
         self.url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
-        exe = rerun_executable()
-        if exe is None:
-            raise ViewerError("cannot serve the Rerun web viewer: no rerun executable found", field="--rerun-serve")
-        env = dict(os.environ, RERUN_APP_ONLY="true")
-        self._web_process = subprocess.Popen(
-            [exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web_port), self.url],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            env=env, start_new_session=True,
-        )
-        if not _wait_for_port(web_port, 15.0):
-            raise ViewerError(f"the Rerun web viewer did not start on 127.0.0.1:{web_port}", field="--rerun-serve")
+        self._web_process = start_web_viewer(self.url, web_port)
         self.web_url = web_viewer_url(web_port, self.url)
         print(f"Rerun web viewer: open {self.web_url}", file=sys.stderr)
         print(f"  (native viewer: rerun {self.url}; both on 127.0.0.1 only — tunnel the two ports, e.g. "
@@ -635,15 +590,8 @@ class RerunSink:
             self.rec.disconnect()  # flushes and finishes the sink (writes the .rrd footer)
         finally:
             proc, self._web_process = self._web_process, None
-            if proc is not None and proc.poll() is None:
-                try:
-                    os.killpg(proc.pid, signal.SIGTERM)
-                    proc.wait(timeout=5)
-                except (ProcessLookupError, subprocess.TimeoutExpired):
-                    try:
-                        os.killpg(proc.pid, signal.SIGKILL)
-                    except ProcessLookupError:
-                        pass
+            if proc is not None:
+                stop_process(proc)
 
 
 # ---------------------------------------------------------------------- command-line options
