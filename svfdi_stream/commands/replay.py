@@ -50,7 +50,7 @@ def format_summary(summary: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     from svfdi_stream.errors import ConfigError
     from svfdi_stream.replay import replay_file
-    from svfdi_stream.rerun_sink import sink_from_args
+    from svfdi_stream.rerun_sink import feature_label, sink_from_args
     from svfdi_stream.signature import Signature
 
     if args.speed <= 0:
@@ -59,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
 
     def rerun_sink(monitor: Any, recording: Any) -> Any:
         return sink_from_args(args, channels=recording.channels, rank=monitor.rank,
-                              parameters=monitor.parameters, live=args.realtime)
+                              parameters=monitor.parameters, live=args.realtime,
+                              feature_label=feature_label(monitor.config))
 
     result = replay_file(args.recording, signature, topic=args.topic, output=args.output, extra_sinks=[rerun_sink],
                          realtime=args.realtime, speed=args.speed, show_progress=True)
