@@ -234,3 +234,16 @@ def test_workers_keep_glibc_heap_for_arrays(client):
         out = subprocess.run([sys.executable, "-c", code], env={**base, **env}, capture_output=True, text=True,
                              check=True)
         assert out.stdout.strip() == expected
+
+
+def test_scaling_benchmark_smoke(capsys, monkeypatch):
+    """benchmarks/fleet_scaling.py --quick runs and finds the fleet equal to sequential replay (no timing)."""
+    import sys
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    monkeypatch.delitem(sys.modules, "fleet_scaling", raising=False)
+    import fleet_scaling
+
+    assert fleet_scaling.main(["--quick"]) == 0
+    out = capsys.readouterr().out
+    assert "1 worker(s) yes, 2 worker(s) yes" in out
