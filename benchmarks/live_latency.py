@@ -212,6 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     results = []
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp)
         sig = workdir / "sig.json"
@@ -234,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
         "command": cmd,
         "settings": {"runs": runs, "flush_s": flush_s, "batch": args.batch, "rate_hz": RATE_HZ, "hop_s": hop_s,
                      "seed": args.seed},
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, load average "
+                   f"{load_before:.1f} before and {os.getloadavg()[0]:.1f} after the runs",
         "target_s": target,
         "latency_s": distribution([a["latency_s"] for a in alarms]),
         "flush_wait_s": distribution([a["flush_wait_s"] for a in alarms]),
