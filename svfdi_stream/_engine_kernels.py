@@ -135,28 +135,33 @@ def _ritz(A, theta, V):
 def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
     """One block Rayleigh-Ritz step on span[U, W], W = orth(residuals G U - U (Uᵀ G U)).
 
-    U = Q V (the Ritz vectors) when ``ritz``, else U = Q. GU = Z V (or Z) is already known, so the only
-    O(n² k) work is G W; the m best Ritz vectors of the (m + k)-space become the new Q (with Z = G Q,
-    A = Qᵀ Z and S = Zᵀ Z recomputed from them): one step of block Lanczos restarted at m vectors, far faster
-    convergence than orthogonal iteration for the same product. k = m, or with ``sketch`` W only spans
-    R Ω (Ω is m × k, k < m): the residual of a window that moved by h samples has rank about 2h (each
-    sample changes G by a aᵀ - b bᵀ), so a few directions carry most of it at n² k instead of n² m.
-    W is orthogonalised against U twice before its QR (once more around a second QR when that is not
-    enough); returns False (state untouched) when W is still not orthogonal to U to round-off, so that the
-    caller uses plain orthogonal iteration instead.
+    U = Q V (the Ritz vectors) when ``ritz``, else U = Q; G U, Uᵀ G U and (G U)ᵀ G U follow from Z, A, S
+    without touching G. k = m, or with ``sketch`` W only spans R Ω (Ω is m × k, k < m): the residual of a
+    window that moved by h samples has rank about 2h (each sample changes G by a aᵀ - b bᵀ), so a few
+    directions carry most of it. The only O(n²) work is G W (n² k); the m best Ritz vectors of the
+    (m + k)-space become the new Q, with Z = G Q, A = diag(θ) and S = Zᵀ Z carried along exactly: one step of
+    block Lanczos restarted at m vectors, far faster convergence than orthogonal iteration for the same
+    product. W is orthogonalised against U twice before its QR (once more around a second QR when that is
+    not enough); returns False (state untouched) when W is still not orthogonal to U to round-off, so that
+    the caller uses plain orthogonal iteration instead.
     """
     n, m = Q.shape
     if ritz:
         U = np.dot(Q, V)
         GU = np.dot(Z, V)
+        T11 = np.zeros((m, m))
+        for j in range(m):
+            T11[j, j] = theta[j]
+        SU = np.dot(V.T, np.dot(S, V))
     else:
         U = Q.copy()
         GU = Z.copy()
-    T11 = np.dot(U.T, GU)
-    T11 = 0.5 * (T11 + T11.T)
-    R = GU - np.dot(U, T11)
+        T11 = 0.5 * (A + A.T)
+        SU = S.copy()
     if sketch:
-        R = np.dot(R, Om)
+        R = np.dot(GU, Om) - np.dot(U, np.dot(T11, Om))
+    else:
+        R = GU - np.dot(U, T11)
     k = R.shape[1]
     R -= np.dot(U, np.dot(U.T, R))
     R -= np.dot(U, np.dot(U.T, R))
@@ -190,18 +195,26 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
         Yt[:, j] = Y[:, mk - 1 - j]
     Y1 = np.ascontiguousarray(Yt[:m])
     Y2 = np.ascontiguousarray(Yt[m:])
+    SS = np.empty((mk, mk))  # [GU, GW]ᵀ [GU, GW]
+    SS[:m, :m] = SU
+    X = np.dot(GU.T, GW)
+    SS[:m, m:] = X
+    SS[m:, :m] = X.T
+    SS[m:, m:] = np.dot(GW.T, GW)
     Q[:, :] = np.dot(U, Y1) + np.dot(W, Y2)
     Z[:, :] = np.dot(GU, Y1) + np.dot(GW, Y2)
-    A[:, :] = np.dot(Q.T, Z)
-    A[:, :] = 0.5 * (A + A.T)
-    S[:, :] = np.dot(Z.T, Z)
-    # Q holds Ritz vectors now: A is diagonal to round-off (its off-diagonal part, O(ε θ_1), moves the
-    # eigenvalues by less than the certificate's round-off allowance), so the Ritz pairs are (diag A, I)
+    Sn = np.dot(Yt.T, np.dot(SS, Yt))
+    S[:, :] = 0.5 * (Sn + Sn.T)
+    # Q holds Ritz vectors now: A = Qᵀ G Q is diag(θ) (to round-off, which moves the eigenvalues by less than
+    # the certificate's allowance), so the Ritz pairs are (θ, I)
+    A[:, :] = 0.0
     V[:, :] = 0.0
     for j in range(m):
-        theta[j] = A[j, j]
+        theta[j] = ev[mk - 1 - j]
+        A[j, j] = theta[j]
         V[j, j] = 1.0
     return True
+
 
 
 @njit(**JIT)

@@ -192,3 +192,16 @@ def test_validation():
     with pytest.raises(DataError):
         eng.update(np.zeros((5, 3)))
     assert eng.update(np.zeros((0, 2))).shape == (0, 2)
+
+
+@pytest.mark.parametrize("hop", [1, 3, 16])
+def test_benchmark_shaped_stream_within_contract(hop):
+    # the W1 shape on the benchmark's signal: exercises the sketched (small hop) and full expansion steps
+    from svfdi_stream.bench import workload_signal
+
+    p, L, K, r = 3, 10, 100, 6
+    y = workload_signal(1200, p, r, seed=3)
+    eng = WindowSVD(channels=p, rows=L, cols=K, rank=r, hop=hop)
+    got = feed(eng, y, [150, 1, 7, 300])
+    assert max_rel_err(got, reference(y, L, K, r, hop)) <= TOL
+    assert eng.state.iterations > 0
