@@ -216,7 +216,6 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
     return True
 
 
-
 @njit(**JIT)
 def _certify(theta, V, S, r, tr_g, fro2, mass_g, mass_z, n, tol):
     """Largest certified error bound of σ_1..σ_r, relative to σ_1, and the share due to round-off.
