@@ -13,7 +13,7 @@ Learning (:meth:`Signature.learn`) from one or more nominal segments (n_i × p a
    windows overlap);
 4. thresholds (omnibus T², directional GLR, and a CUSUM: per direction on the standardised projections
    when there are directions, else over T²; the target rate is shared among them): a tail model per
-   statistic (a generalised Pareto fit to the held-out values above their 80 % quantile, or a
+   statistic (a generalised Pareto fit, shape ≥ 0, to the held-out values above their 80 % quantile, or a
    moment-matched scaled χ² when too few), the extremal index θ (exceedance clusters per exceedance, from
    the held-out sequence) and the windows per hour give the threshold with
    P(exceed) = F_s / (windows per hour · θ) for the share F_s of ``false_alarms_per_hour`` of statistic s;
@@ -114,7 +114,11 @@ def calibrate_threshold(values: Sequence[np.ndarray], *, alarms_per_hour: float,
                             "held_out_max": float(allv.max()), "tail_level": u}
     if len(exc) >= 20:
         xi, _, sigma = _st.genpareto.fit(exc, floc=0.0)
-        xi = float(np.clip(xi, -0.5, 0.5))
+        # a bounded tail (ξ < 0) fitted to a few dozen exceedances is not trusted for extrapolation far beyond
+        # them: at least exponential (ξ = 0); σ refitted for that shape
+        if xi < 0:
+            xi, sigma = 0.0, float(np.mean(exc))
+        xi = float(min(xi, 0.5))
         sigma = float(np.mean(exc) * (1 - xi)) if not np.isfinite(sigma) or sigma <= 0 else float(sigma)
         q = alpha / 0.2  # P(X > h | X > u) with P(X > u) = 0.2
         h = u + float(_st.genpareto.ppf(1 - q, xi, loc=0.0, scale=sigma))
