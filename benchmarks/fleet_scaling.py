@@ -223,6 +223,9 @@ def compare(sequential: list[dict], report: dict) -> dict:
 
 
 def time_overhead(signature_path: str, files: int, repeat: int) -> dict:
+    """Fleet runs of a replay that does nothing: the fixed cost of a run (connecting a client to the
+    cluster, registering the worker plugin, the signature task) from runs of 1 task, and the cost per
+    task from the difference to runs of ``files`` tasks."""
     from svfdi_stream import fleet
     from svfdi_stream.signature import Signature
 
@@ -231,12 +234,16 @@ def time_overhead(signature_path: str, files: int, repeat: int) -> dict:
     with fleet.connect(workers=2) as client:
         address = client.scheduler.address
         fleet.replay_many(paths[:4], signature, scheduler=address, replay=noop_replay)  # warm-up
-        runs = []
+        runs: dict[int, list[float]] = {1: [], files: []}
         for _ in range(repeat):
-            t0 = time.perf_counter()
-            fleet.replay_many(paths, signature, scheduler=address, replay=noop_replay)
-            runs.append(time.perf_counter() - t0)
-    return {"tasks": files, "runs_s": runs, "per_file_ms": 1e3 * statistics.median(runs) / files,
+            for n in runs:
+                t0 = time.perf_counter()
+                fleet.replay_many(paths[:n], signature, scheduler=address, replay=noop_replay)
+                runs[n].append(time.perf_counter() - t0)
+    one, many = statistics.median(runs[1]), statistics.median(runs[files])
+    return {"tasks": files, "runs_s": runs[files], "one_task_runs_s": runs[1],
+            "per_file_ms": 1e3 * many / files, "fixed_per_run_ms": 1e3 * one,
+            "marginal_per_file_ms": 1e3 * (many - one) / (files - 1),
             "signature_pickled_bytes": len(pickle.dumps(signature))}
 
 
@@ -286,10 +293,12 @@ def markdown(result: dict) -> str:
         f"gave two processes in the same rounds: 2 plain processes vs the sequential loop "
         f"{result['control_speedup']:.2f}x.",
         "",
-        f"Scheduler overhead per file: {o['per_file_ms']:.1f} ms per task with a replay that does nothing "
-        f"({o['tasks']} tasks, 2 workers, the signature of {o['signature_pickled_bytes'] / 1e6:.1f} MB pickled "
-        f"shipped once to each worker); {result['overhead_vs_sequential_ms']:.1f} ms per file between 1 worker "
-        "and the in-process loop (median of the rounds).",
+        f"Scheduler overhead, from fleet runs of a replay that does nothing on 2 workers: "
+        f"**{o['marginal_per_file_ms']:.1f} ms per file** (runs of {o['tasks']} tasks against runs of 1) and "
+        f"{o['fixed_per_run_ms']:.0f} ms per run (connecting to the cluster, the worker plugin, the signature "
+        f"task; the signature is {o['signature_pickled_bytes'] / 1e6:.1f} MB pickled, shipped once to each "
+        f"worker). Beside real replays: {result['overhead_vs_sequential_ms']:.1f} ms per file between 1 worker "
+        "and the in-process loop, fixed cost included (median of the rounds).",
         "",
         "Results identical to the sequential replay (every summary, and every output MCAP's windows, alarms "
         "and events): " + ", ".join(f"{n} worker(s) {'yes' if c['identical'] else 'NO'}"

@@ -307,12 +307,14 @@ def replay_many(
         ]
         index = {f.key: i for i, f in enumerate(futures)}
         try:
-            for future in as_completed(futures, loop=client.loop):
+            # results are gathered in the client's event loop as tasks finish, not one round trip at a time here
+            for future, result in as_completed(futures, loop=client.loop, with_results=True, raise_errors=False):
                 i = index[future.key]
                 if future.status == "finished":
-                    entries[i] = future.result()
-                else:
-                    entries[i] = _failure(paths[i], future.exception())
+                    entries[i] = result
+                else:  # an error comes as (type, exception, traceback); a cancelled task as the exception
+                    exc = result[1] if isinstance(result, tuple) else result
+                    entries[i] = _failure(paths[i], exc if isinstance(exc, BaseException) else future.exception())
                 if on_result is not None:
                     on_result(entries[i])
         except KeyboardInterrupt:

@@ -247,3 +247,17 @@ def test_scaling_benchmark_smoke(capsys, monkeypatch):
     assert fleet_scaling.main(["--quick"]) == 0
     out = capsys.readouterr().out
     assert "1 worker(s) yes, 2 worker(s) yes" in out
+
+
+def crashing_replay(path, signature, *, topic=None, output=None):
+    """A replay that takes its worker process down with it."""
+    os._exit(1)
+
+
+def test_file_that_kills_every_worker_is_reported_not_retried_forever(scheduler, tmp_path):
+    paths = _specs(tmp_path / "recs", [0.0])
+    t0 = time.monotonic()
+    report = fleet.replay_many(paths, {"sig": 1}, scheduler=scheduler, replay=crashing_replay)
+    assert report["recordings"] == [
+        {"recording": paths[0], "error": f"{paths[0]}: a worker died each time it replayed this recording"}]
+    assert time.monotonic() - t0 < 120
