@@ -29,7 +29,9 @@ def markdown(report: dict, command: str) -> str:
         f"Machine: {m['cpu']}, {m['cores']} cores ({m['platform']}); Python {m['python']}, numpy {m['numpy']}, "
         f"scipy {m['scipy']}, numba {m['numba']}; BLAS threads {m['blas_threads']}; load average "
         f"{m['loadavg']} at start, {m.get('loadavg_end')} at end (the machine is shared: absolute numbers are "
-        "noisy, ratios taken side by side in one run are what count).",
+        "noisy, ratios taken side by side in one run are what count). Parallel capacity (work/s of two "
+        f"spinning processes over one; 2.0 = two free cores): {m.get('parallel_capacity_start')} before, "
+        f"{m.get('parallel_capacity_end')} after; the 2-stream throughput ratio cannot exceed it.",
         "",
         "median/p99: one `update` call completing one window (streaming latency incl. the Python wrapper); "
         "baseline: rebuild the Hankel + `numpy.linalg.svd(compute_uv=False)`; batch x: baseline over the "

@@ -6,7 +6,9 @@ process and as two independent streams on two processes. Per run:
 - ``median_us``, ``p99_us``: wall time of one ``update`` call that completes one window (a block of
   ``hop`` samples), i.e. the streaming latency including the Python wrapper;
 - ``batch_us``: the same engine fed large blocks, time per window (throughput view);
-- ``samples_per_s``: samples consumed per second in large blocks (summed over the processes);
+- ``samples_per_s``: samples consumed per second in large blocks (summed over the processes), and
+  ``throughput_ratio``: its 2-process value over the 1-process one, to be read against the machine's
+  ``parallel_capacity_*`` (the same ratio for plain spinning processes, measured before and after);
 - ``baseline_median_us``: rebuilding the window's Hankel and ``numpy.linalg.svd(compute_uv=False)``,
   ``svds_median_us``: the same with ``scipy.sparse.linalg.svds(k=r)``, both in the same processes;
 - ``speedup`` = baseline_median_us / median_us (``speedup_cpu``: the same from thread CPU time, less
@@ -280,6 +282,7 @@ def run_suite(runs: list[Run], *, quick: bool = False, progress: object | None =
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     ctx = mp.get_context("spawn")
     machine = machine_info()
+    machine["parallel_capacity_start"] = parallel_capacity(ctx, 0.2 if quick else 1.0)
     results = []
     pool = ctx.Pool(2) if quick else None
     manager = ctx.Manager()
@@ -306,7 +309,29 @@ def run_suite(runs: list[Run], *, quick: bool = False, progress: object | None =
             pool.join()
     _add_ratios(results)
     machine["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
+    machine["parallel_capacity_end"] = parallel_capacity(ctx, 0.2 if quick else 1.0)
     return {"machine": machine, "results": results}
+
+
+def _spin(seconds: float) -> float:
+    """Pure-Python work for about ``seconds`` on one core; returns the work done per second."""
+    t0 = time.perf_counter()
+    n = 0
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(10_000):
+            n += 1
+    return n / (time.perf_counter() - t0)
+
+
+def parallel_capacity(ctx: object, seconds: float = 0.5) -> float:
+    """How many cores two processes really get now: work/s of 2 spinning processes over 1 (ideal 2.0).
+
+    The control for ``throughput_ratio``: on shared cores the two streams cannot scale beyond it.
+    """
+    with ctx.Pool(2) as pool:
+        one = pool.apply(_spin, (seconds,))
+        two = sum(pool.map(_spin, [seconds, seconds]))
+    return round(two / one, 3)
 
 
 def _add_ratios(results: list[dict]) -> None:
