@@ -2,9 +2,10 @@
 
 Grid: plants (paper-uncoupled, paper-coupled, chain4) × excitation (ambient, impulse) × SNR (40/30/20 dB)
 × each parameter × drop of 1/2/5/10/20 % × abrupt and ramp (300 s) faults. Per cell (plant, excitation,
-SNR) one signature is learned with no options (auto-configuration) from one hour of nominal data
-(seed 101) with model fault directions for every parameter (central differences ±5 %, 1800 s runs, seed
-7); each fault run (seed from its grid index, onset after warm-up) is monitored and scored:
+SNR) one signature is learned with no options (auto-configuration) from one hour of nominal data (seed
+101; longer for plants whose auto-configured window is longer than chain4's 68 s, so that every signature
+sees as many windows) with model fault directions for every parameter (central differences ±5 %, 1800 s
+runs, seed 7); each fault run (seed from its grid index, onset after warm-up) is monitored and scored:
 
 - detected: the first alarm raised at or after the onset, within the run; delay = raise time - onset;
 - top-1 isolation: the best hypothesis of that alarm's latest ranking (pooled since the onset, at the end
@@ -51,6 +52,12 @@ IMPULSE_PERIOD_S = 30.0
 NOMINAL_S = 3600.0
 NOMINAL_SEED = 101
 MODEL_SEED = 7
+CHAIN4_WINDOW_S = 68.3  # the auto-configured chain4 window: the reference for the nominal duration
+
+
+# What the committed full run shows, written after reading it (``--render`` re-renders the markdown).
+FINDINGS = """
+"""
 
 
 def _cell_key(plant: str, excitation: str, snr: float) -> str:
@@ -69,6 +76,7 @@ def _simulate(plant_name: str, *, duration_s: float, excitation: str, snr_db: fl
 
 def learn_cell(task: dict) -> dict:
     """Learn one cell's signature; returns its path and a summary."""
+    from svfdi_stream.autoconfig import auto_configure
     from svfdi_stream.plants import get_plant
     from svfdi_stream.signature import Signature
 
@@ -77,6 +85,13 @@ def learn_cell(task: dict) -> dict:
                     snr_db=task["snr"], seed=NOMINAL_SEED)
     params = task.get("parameters") or list(plant.parameters)
     t0 = time.perf_counter()
+    # as many nominal windows as chain4 gets from its hour: slower plants (longer windows) get longer runs
+    window_s = auto_configure([nom.y], rate_hz=nom.rate_hz).window_s
+    needed = task["nominal_s"] * window_s / CHAIN4_WINDOW_S
+    if needed > task["nominal_s"] * 1.05:
+        task = {**task, "nominal_s": float(np.ceil(needed / 600.0) * 600.0)}
+        nom = _simulate(task["plant"], duration_s=task["nominal_s"], excitation=task["excitation"],
+                        snr_db=task["snr"], seed=NOMINAL_SEED)
     try:
         opts = {"parameters": params, "duration_s": task["model_s"], "snr_db": task["snr"], "seed": MODEL_SEED,
                 "excitation": task["excitation"],
@@ -257,7 +272,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("-o", "--output", default=None, help="directory for detection.json and detection.md")
     ap.add_argument("--no-targets", action="store_true", help="skip the chain4 targets section")
+    ap.add_argument("--render", metavar="JSON", help="only rewrite detection.md from an existing detection.json")
     args = ap.parse_args(argv)
+    if args.render:
+        rep = json.loads(Path(args.render).read_text())
+        Path(args.render).with_suffix(".md").write_text(markdown(rep) + "\n")
+        return 0
     t_start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmpdir:
         cells, plan = _plan(args.quick, Path(tmpdir))
@@ -310,7 +330,7 @@ def summarise(learned, runs, noms, targets, plan, *, quick: bool) -> dict:
             continue
         entry.update(config={k: c["config"][k] for k in ("feature", "decimate", "rows", "cols", "rank", "hop",
                                                          "window_s", "hop_s")},
-                     thresholds=c["thresholds"], not_isolable=c["not_isolable"],
+                     nominal_s=c["nominal_s"], thresholds=c["thresholds"], not_isolable=c["not_isolable"],
                      not_reliably_detectable=c["not_reliably_detectable"])
         mine = [r for r in runs if r["cell"] == key]
         by = {}
@@ -368,6 +388,8 @@ def markdown(rep: dict) -> str:
              f"benchmarks/results` in {rep.get('elapsed_s', 0) / 60:.0f} min on {rep['machine']['workers']} "
              "worker processes. Seeds are fixed (see the module docstring); every number below is measured.")
     L.append("")
+    if not rep["quick"] and FINDINGS:
+        L += ["## Findings (read from the numbers below)", "", FINDINGS.strip(), ""]
     for t in rep["targets"]:
         L += _targets_md(t)
     L += ["## Grid", "", f"Drops {', '.join(f'{d:.0%}' for d in rep['grid']['drifts'])}; shapes "
@@ -383,7 +405,8 @@ def markdown(rep: dict) -> str:
         cfg = c["config"]
         fa = c["false_alarms"]
         L.append(f"Config: {cfg['feature']}, Q={cfg['decimate']}, L={cfg['rows']}, K={cfg['cols']}, "
-                 f"r={cfg['rank']}, window {cfg['window_s']:.0f} s, hop {cfg['hop_s']:.1f} s. False alarms: "
+                 f"r={cfg['rank']}, window {cfg['window_s']:.0f} s, hop {cfg['hop_s']:.1f} s, learned from "
+                 f"{c['nominal_s'] / 3600:.1f} h nominal. False alarms: "
                  f"{fa['nominal_alarms']} in {fa['nominal_hours']:.1f} h of nominal runs, "
                  f"{fa['pre_onset_alarms']} before the onset in fault runs.")
         L.append(f"Not reliably detectable (signature): {', '.join(c['not_reliably_detectable']) or 'none'}; "
