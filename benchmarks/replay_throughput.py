@@ -96,6 +96,38 @@ def monitor_only(signature, blocks: list) -> int:
     return sum(len(b) for b in blocks)
 
 
+def monitor_split(signature, blocks: list, rounds: int) -> dict:
+    """CPU seconds of the monitor's stages over the held blocks, side by side in rotated rounds: the
+    decimation filter alone, the feature (decimation + windows), and the whole monitor (feature + tests,
+    alarm state, isolation)."""
+    from svfdi_stream.features import Decimator
+
+    def decimation():
+        d = Decimator(channels=len(signature.channels), factor=signature.config.decimate)
+        for b in blocks:
+            d.update(b.y)
+
+    def feature():
+        f = signature.make_feature()
+        for b in blocks:
+            f.update(b.y)
+
+    fns = {"decimation": decimation, "feature": feature, "monitor": lambda: monitor_only(signature, blocks)}
+    for fn in fns.values():
+        fn()
+    cpu: dict[str, list[float]] = {k: [] for k in fns}
+    names = list(fns)
+    for r in range(rounds):
+        for name in names[r % 3:] + names[:r % 3]:
+            c0 = time.process_time()
+            fns[name]()
+            cpu[name].append(time.process_time() - c0)
+    med = {k: statistics.median(v) for k, v in cpu.items()}
+    return {"cpu_s": cpu, "median_cpu_s": med,
+            "stages_cpu_s": {"decimation": med["decimation"], "windows": med["feature"] - med["decimation"],
+                             "tests_alarms_isolation": med["monitor"] - med["feature"]}}
+
+
 def _timed(fn, *args) -> tuple[float, float, object]:
     c0, t0 = time.process_time(), time.perf_counter()
     out = fn(*args)
@@ -146,6 +178,12 @@ def measure(path: str, signature, rounds: int, outdir: Path) -> dict:
         "ratio_cpu": {k: ratio(cpu, k) for k in ("replay", "replay_output", "monitor")},
         "monitor_share_of_replay_cpu": ratio(cpu, "monitor", "replay"),
     }
+
+
+def replay_windows(path: str, signature) -> int:
+    from svfdi_stream.replay import replay_file
+
+    return int(replay_file(path, signature).summary["windows"])
 
 
 def cli_runs(path: str, signature_path: str, runs: int) -> dict:
@@ -220,8 +258,13 @@ def verdicts(result: dict) -> dict:
         if enc not in result["encodings"]:
             continue
         r = result["encodings"][enc]
+        c = r["median_cpu_s"]
+        rest = max(0.0, c["replay"] - c["decode"] - c["monitor"])  # the replay loop's own work
+        budget = (t["max_ratio"] - 1.0) * c["decode"] - rest  # what the monitor may take to meet the ratio
         v = {"ratio_cpu": r["ratio_cpu"]["replay"], "ratio_wall": r["ratio_wall"]["replay"],
-             "max_ratio": t["max_ratio"], "ratio_met": r["ratio_cpu"]["replay"] <= t["max_ratio"]}
+             "max_ratio": t["max_ratio"], "ratio_met": r["ratio_cpu"]["replay"] <= t["max_ratio"],
+             "monitor_cpu_s": c["monitor"], "monitor_budget_cpu_s": budget,
+             "monitor_speedup_needed": c["monitor"] / budget if budget > 0 else float("inf")}
         if "min_samples_per_s" in t:
             v.update(samples_per_s_cpu=r["samples_per_s_cpu"]["replay"], min_samples_per_s=t["min_samples_per_s"],
                      rate_met=r["samples_per_s_cpu"]["replay"] >= t["min_samples_per_s"])
@@ -259,10 +302,21 @@ def markdown(result: dict) -> str:
     for enc, v in result["verdicts"].items():
         text = f"- {enc}: replay / decode {v['ratio_cpu']:.2f}x CPU ({v['ratio_wall']:.2f}x wall), target <= " \
                f"{v['max_ratio']:g}x: {'met' if v['ratio_met'] else 'NOT met'}"
+        if not v["ratio_met"]:
+            text += (f" (the monitor takes {v['monitor_cpu_s'] * 1e3:.0f} ms CPU where the ratio leaves it "
+                     f"{v['monitor_budget_cpu_s'] * 1e3:.0f} ms: it would have to be "
+                     f"{v['monitor_speedup_needed']:.1f}x faster)")
         if "rate_met" in v:
             text += (f"; replay {v['samples_per_s_cpu'] / 1e6:.2f} M samples/s, target >= "
                      f"{v['min_samples_per_s'] / 1e6:g} M: {'met' if v['rate_met'] else 'NOT met'}")
         lines.append(text)
+    if result.get("monitor_split"):
+        st = result["monitor_split"]["stages_cpu_s"]
+        total = sum(st.values())
+        nw = result.get("windows")
+        lines += ["", f"The monitor's own time on these {result['samples']} samples (CPU, median of the rounds): "
+                  + ", ".join(f"{k.replace('_', ' ')} {v * 1e3:.0f} ms ({v / total:.0%})" for k, v in st.items())
+                  + (f"; {nw} windows, {st['windows'] / nw * 1e3:.2f} ms each." if nw else ".")]
     if result.get("cli"):
         cli, enc = result["cli"], next(iter(result["encodings"]))
         med = cli["median_wall_s"]
@@ -315,6 +369,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['samples_per_s_cpu']['replay'] / 1e6:.2f} M/s, ratio {r['ratio_cpu']['replay']:.2f}x; "
                   f"load {os.getloadavg()[0]:.1f}", file=sys.stderr)
         cli = cli_runs(paths[encodings[0]], sig_path, 1 if args.quick else 3) if not args.no_cli else None
+        split = monitor_split(signature, held_blocks(paths[encodings[0]]), args.rounds)
+        windows = replay_windows(paths[encodings[0]], signature)
         prof = {enc: profile(paths[enc], signature) for enc in TARGETS if enc in paths} if args.profile else {}
     result = {
         "command": command,
@@ -329,6 +385,8 @@ def main(argv: list[str] | None = None) -> int:
         "encodings": per_enc,
         "profile": prof,
         "cli": cli,
+        "monitor_split": split,
+        "windows": windows,
     }
     result["verdicts"] = verdicts(result)
     print(markdown(result))
