@@ -2,8 +2,10 @@
 
 The choices (symbols as in :mod:`svfdi_stream.features`):
 
-- feature: impulse-like data (spiky second differences, or a decaying envelope) → the paper's singular
-  values (``sv``); stationary ambient data → the subspace tilt (``subspace``).
+- feature: impulse-like data (spiky second differences, a decaying envelope, or an output that repeats
+  at long lags: a train of impulse responses) → the paper's singular values (``sv``); stationary ambient
+  data → the subspace tilt (``subspace``). For an impulse train the window spans whole periods and the
+  hop is one period, so every window sees the responses at the same phase.
 - decimation Q: the highest significant frequency f_max (where 99 % of the standardised spectrum's power
   lies below) should stay under 1/8 of the decimated rate, so Q = floor(rate / (8 f_max)), at least 1.
 - block rows L: the block span L·Q/rate at least 0.6 of the slowest period T_slow (the lowest spectral
@@ -135,6 +137,38 @@ def _impulse_like(segments: list[np.ndarray]) -> tuple[bool, str]:
     return False, f"stationary data (second-difference excess kurtosis {kurt:.1f}, envelope ratio {decay:.1f})"
 
 
+def _impulse_period(segments: list[np.ndarray], rate_hz: float) -> tuple[float | None, float]:
+    """The period of a repeated impulse response, when the data is one, and the autocorrelation there.
+
+    A train of impulses makes the output periodic: its channel-averaged autocorrelation (bias-corrected)
+    stays at ≈ 1 at long lags, where that of ambient data has decayed (lags from max(60 s, n/20) to n/3,
+    several times the correlation time of lightly damped modes). The period is the smallest divisor T of
+    the best lag whose every multiple up to it keeps the autocorrelation.
+    """
+    y = max(segments, key=lambda s: s.shape[0])
+    n = y.shape[0]
+    lo, hi = int(max(60.0 * rate_hz, n / 20)), n // 3
+    if hi <= lo + 1:
+        return None, 0.0
+    sd = y.std(axis=0)
+    z = (y - y.mean(axis=0)) / np.where(sd > 0, sd, 1.0)
+    Z = np.fft.rfft(z, 2 * n, axis=0)
+    ac = np.fft.irfft(np.abs(Z) ** 2, axis=0)[:hi + 1].mean(axis=1)
+    ac = ac / max(ac[0], 1e-300) * n / (n - np.arange(hi + 1))
+    k = lo + int(np.argmax(ac[lo:hi]))
+    rho = float(ac[k])
+    if rho < 0.97:
+        return None, rho
+    for m in range(64, 1, -1):  # the smallest period all of whose multiples up to the best lag repeat
+        T = k / m
+        if T < max(2.0, rate_hz):
+            continue
+        peaks = [float(ac[max(0, int(round(j * T)) - 2):int(round(j * T)) + 3].max()) for j in range(1, m + 1)]
+        if min(peaks) >= 0.97 * rho:
+            return T / rate_hz, rho
+    return k / rate_hz, rho
+
+
 def auto_configure(segments: list[np.ndarray], *, rate_hz: float, feature: str = "auto",
                    decimate: int | None = None, rows: int | None = None, cols: int | None = None,
                    rank: int | None = None, hop: int | None = None, normalise: str = "energy") -> Config:
@@ -150,8 +184,14 @@ def auto_configure(segments: list[np.ndarray], *, rate_hz: float, feature: str =
     longest = max(s.shape[0] for s in segs)
     why: list[str] = []
 
+    period_s = None
+    if feature in ("auto", "sv"):
+        period_s, rho = _impulse_period(segs, rate_hz)
     if feature == "auto":
         imp, text = _impulse_like(segs)
+        if not imp and period_s is not None:
+            imp, text = True, (f"the output repeats every {period_s:.4g} s (autocorrelation {rho:.3f} at long "
+                               "lags): a train of impulse responses")
         feature = "sv" if imp else "subspace"
         why.append(f"feature {feature}: {text}")
     elif feature not in FEATURES:
@@ -213,10 +253,17 @@ def auto_configure(segments: list[np.ndarray], *, rate_hz: float, feature: str =
         cap = int(min(n_dec / 16.0, longest_dec))
         span = max(min(target, cap), base + p * rows, base + 8)  # K ≥ pL
         span = min(span, longest_dec)
+        per = None if period_s is None or feature != "sv" else period_s * rate_d
+        if per is not None and per >= 2 and longest_dec >= per:
+            # whole periods of the impulse train: every window then holds the same responses
+            span = int(round(per * max(1, round(span / per))))
+            span = min(span, int(per * (longest_dec // per)))
         cols = span - base + 1
         if cols < 2:
             raise DataError(f"nominal data too short: {longest} samples give no window with {rows} block rows")
-        if span >= target:
+        if per is not None and per >= 2 and longest_dec >= per:
+            rule = f"{span / per:.0f} whole impulse periods of {period_s:.4g} s"
+        elif span >= target:
             rule = "about 20 slowest periods"
         elif span > cap:
             rule = f"K ≥ pL = {p * rows}, though that exceeds 1/16 of the nominal data"
@@ -229,7 +276,10 @@ def auto_configure(segments: list[np.ndarray], *, rate_hz: float, feature: str =
         why.append(f"cols {cols}: given")
     span = base + cols - 1
 
-    if hop is None:
+    if hop is None and feature == "sv" and period_s is not None and period_s * rate_d >= 2:
+        hop = int(round(period_s * rate_d))
+        why.append(f"hop {hop}: one impulse period ({hop / rate_d:.3g} s), windows at the same phase")
+    elif hop is None:
         hop = max(1, span // 6)
         why.append(f"hop {hop}: a sixth of the window ({hop / rate_d:.3g} s)")
     else:

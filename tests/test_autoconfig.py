@@ -105,3 +105,16 @@ def test_process_plant_nominal_quiet_and_change_detected(process_signature):
     changed = process(2000, 45, period_s=15.0)
     up = Monitor(process_signature).update(changed, t)
     assert any(e.kind == "raised" for e in up.events)
+
+
+def test_a_train_of_impulses_chooses_phase_locked_singular_values():
+    """Seed 32: the paper's uncoupled plant struck every 30 s; ambient runs of the same plant stay subspace."""
+    plant = get_plant("paper-uncoupled")
+    y = simulate(plant, duration_s=3600, seed=32, excitation="impulse", impulse_period_s=30.0).y
+    cfg = auto_configure([y], rate_hz=100.0)
+    assert cfg.feature == "sv" and "impulse" in cfg.reason
+    assert cfg.hop_s == pytest.approx(30.0, abs=0.5)
+    periods = cfg.window_s / 30.0
+    assert abs(periods - round(periods)) < 0.05 and periods >= 1
+    amb = simulate(plant, duration_s=3600, seed=32).y
+    assert auto_configure([amb], rate_hz=100.0).feature == "subspace"
