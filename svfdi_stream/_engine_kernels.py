@@ -217,6 +217,24 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
 
 
 @njit(**JIT)
+def _worst(S, theta, V, Om):
+    """Om ← the unit vectors selecting the Ritz vectors with the largest residuals ‖G u_i - θ_i u_i‖."""
+    m = theta.shape[0]
+    SV = np.dot(S, V)
+    q = np.empty(m)
+    for i in range(m):
+        acc = -theta[i] * theta[i]
+        for k in range(m):
+            acc += V[k, i] * SV[k, i]
+        q[i] = -acc
+    order = np.argsort(q)
+    Om[:, :] = 0.0
+    for c in range(Om.shape[1]):
+        Om[order[c], c] = 1.0
+    return True
+
+
+@njit(**JIT)
 def _certify(theta, V, S, r, tr_g, fro2, mass_g, mass_z, n, tol):
     """Largest certified error bound of σ_1..σ_r, relative to σ_1, and the share due to round-off.
 
@@ -316,7 +334,9 @@ def update_kernel(
     za = np.empty(m)
     zb = np.empty(m)
     sig = np.empty(r)
-    Om = np.empty((m, min(m, 2 * hop + 2)))
+    Om = np.empty((m, min(m, 2 * hop)))
+    sketch2 = 2 * hop + 2 < m  # later steps: the Ritz vectors with the largest residuals
+    Om2 = np.empty((m, min(m, 2 * hop + 2)))
     n_out = 0
     for k in range(y.shape[0]):
         t = ist[I_T]
@@ -428,12 +448,12 @@ def update_kernel(
             if ist[I_STEPPED] > 0 and ist[I_STEPPED] % 16 != 0 and n >= 2 * m:
                 _assemble_gram(hist, s, p, L, G)
                 have_g = True
-                sketch = 2 * hop + 2 < m
+                sketch = 2 * hop < m
                 if sketch:
                     for i in range(m):  # Ω = [Qᵀa, Qᵀb of the last sample, fixed well-spread columns]
                         Om[i, 0] = alpha[i]
                         Om[i, 1] = beta[i]
-                        for c in range(2, Om.shape[1]):
+                        for c in range(2, Om.shape[1]):  # (hop > 1: the other samples' directions)
                             Om[i, c] = np.cos(0.7548776662466927 * (i + 1) * (c + 1) + 0.5698402909980532 * c)
                 if _expand_step(G, Q, Z, A, S, theta, V, False, Om, sketch):
                     ist[I_ITERS] += 1
@@ -461,7 +481,9 @@ def update_kernel(
                     _assemble_gram(hist, s, p, L, G)
                     _refresh_products(G, Q, Z, A, S)
                     fst[F_MASS_Z] = 0.0
-                elif n >= 2 * m and _expand_step(G, Q, Z, A, S, theta, V, True, Om, False):
+                elif n >= 2 * m and _expand_step(
+                    G, Q, Z, A, S, theta, V, True, Om2, sketch2 and _worst(S, theta, V, Om2)
+                ):
                     # Z = G Q still carries the round-off of its sliding updates: F_MASS_Z stays
                     ist[I_ITERS] += 1
                     fresh = True
