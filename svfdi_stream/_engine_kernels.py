@@ -31,6 +31,7 @@ from numba import njit
 from svfdi_stream.config import JIT
 
 EPS = 2.220446049250313e-16
+LAZY_HOP = 8  # from this hop on, Z = G Q is recomputed per window instead of slid per sample
 
 # integer state
 I_T = 0  # samples since reset (index of the next sample)
@@ -334,6 +335,8 @@ def update_kernel(
     za = np.empty(m)
     zb = np.empty(m)
     sig = np.empty(r)
+    # large hops: sliding Z, A, S costs ~4 n m flops per sample, more than one BLAS product G Q per window
+    lazy = hop >= LAZY_HOP
     Om = np.empty((m, min(m, 2 * hop)))
     sketch2 = 2 * hop + 2 < m  # later steps: the Ritz vectors with the largest residuals
     Om2 = np.empty((m, min(m, 2 * hop + 2)))
@@ -406,7 +409,7 @@ def update_kernel(
                 bb += bv * bv
                 ab += av * bv
             fst[F_MASS_G] += aa + bb
-            if ist[I_HAVE_Q] == 1:
+            if ist[I_HAVE_Q] == 1 and not lazy:
                 alpha[:] = 0.0
                 beta[:] = 0.0
                 za[:] = 0.0
@@ -439,6 +442,11 @@ def update_kernel(
         tr_g, fro2 = _gram_stats(hist, nrm, s, p, L)
         done = False
         have_g = False  # G assembled for this window
+        if ist[I_HAVE_Q] == 1 and lazy:  # Z, A, S were not slid sample by sample: one product G Q instead
+            _assemble_gram(hist, s, p, L, G)
+            have_g = True
+            _refresh_products(G, Q, Z, A, S)
+            fst[F_MASS_Z] = 0.0
         if ist[I_HAVE_Q] == 1:
             fresh = False  # theta/V already hold the Ritz pairs of A (after an expansion step)
             stepped = False
