@@ -264,7 +264,7 @@ def replay_many(
     paths : recordings, as the workers see them (on an existing cluster: on a filesystem they share)
     signature_path : signature JSON path (or a loaded Signature); loaded once here, shipped once to each worker
     scheduler : address of an existing Dask scheduler (``tcp://host:8786``); default a new local cluster
-    workers : worker processes of the local cluster (default 2)
+    workers : worker processes of the local cluster (default one per core, at most one per recording)
     outdir : folder for the output MCAPs (see :func:`output_names`); none written when not given
     topic : input topic, as ``replay --topic``
     retries : reruns of a task that raised an unexpected exception (worker deaths are the scheduler's
@@ -295,6 +295,8 @@ def replay_many(
                 raise ConfigError(f"output {out} would overwrite an input recording", field="-o")
     entries: list[dict[str, Any] | None] = [None] * len(paths)
     interrupted = False
+    if scheduler is None and workers is None:  # a replay keeps one core busy
+        workers = max(1, min(os.cpu_count() or 1, len(paths)))
     with connect(scheduler, workers) as client:
         run_id = uuid.uuid4().hex[:8]
         priority = _priorities(paths)

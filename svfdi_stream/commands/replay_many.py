@@ -13,7 +13,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--signature", required=True, metavar="SIG.json", help="the nominal signature")
     parser.add_argument("--scheduler", metavar="ADDR",
                         help="address of an existing Dask scheduler (tcp://host:8786); default a local cluster")
-    parser.add_argument("--workers", type=int, metavar="N", help="worker processes of the local cluster (default 2)")
+    parser.add_argument("--workers", type=int, metavar="N",
+                        help="worker processes of the local cluster (default one per core, at most one per recording)")
     parser.add_argument("-o", "--outdir", metavar="OUTDIR",
                         help="write each recording's output MCAP here (REC.replay.mcap)")
     parser.add_argument("--topic", metavar="T", help="input topic (found automatically when only one fits)")
