@@ -5,7 +5,9 @@ Grid: plants (paper-uncoupled, paper-coupled, chain4) × excitation (ambient, im
 SNR) one signature is learned with no options (auto-configuration) from one hour of nominal data (seed
 101; longer for plants whose auto-configured window is longer than chain4's 68 s, so that every signature
 sees as many windows) with model fault directions for every parameter (central differences ±5 %, 1800 s
-runs, seed 7); each fault run (seed from its grid index, onset after warm-up) is monitored and scored:
+runs, seed 7); impulse runs (an impulse every 30 s) drop a warm-up of five slowest decay times, at most
+6000 s, so that the nominal response is periodic; each fault run (seed from its grid index, onset after
+warm-up) is monitored and scored:
 
 - detected: the first alarm raised at or after the onset, within the run; delay = raise time - onset;
 - top-1 isolation: the best hypothesis of that alarm's latest ranking (pooled since the onset, at the end
@@ -64,14 +66,31 @@ def _cell_key(plant: str, excitation: str, snr: float) -> str:
     return f"{plant}/{excitation}/{snr:g}dB"
 
 
+def _warmup_s(plant) -> float:
+    """Impulse trains start from rest: 5 slowest decay times (at most 6000 s) until the response is periodic."""
+    lam = np.linalg.eigvals(plant.state_space().A)
+    return float(min(6000.0, 5.0 / max(float(np.min(np.abs(lam.real))), 1e-9)))
+
+
 def _simulate(plant_name: str, *, duration_s: float, excitation: str, snr_db: float, seed: int, fault=None,
               force_std: float = 1.0):
+    """Ambient runs start stationary; impulse runs are simulated with a warm-up that is then dropped."""
+    from dataclasses import replace
+
     from svfdi_stream.plants import get_plant
     from svfdi_stream.simulate import simulate
 
-    return simulate(get_plant(plant_name), duration_s=duration_s, rate_hz=100.0, excitation=excitation,
-                    snr_db=snr_db, seed=seed, fault=fault, force_std=force_std,
-                    impulse_period_s=IMPULSE_PERIOD_S if excitation == "impulse" else None)
+    plant = get_plant(plant_name)
+    warm = _warmup_s(plant) if excitation == "impulse" else 0.0
+    warm = float(np.ceil(warm / IMPULSE_PERIOD_S) * IMPULSE_PERIOD_S)
+    moved = None if fault is None else replace(fault, onset_s=fault.onset_s + warm)
+    sim = simulate(plant, duration_s=duration_s + warm, rate_hz=100.0, excitation=excitation,
+                   snr_db=snr_db, seed=seed, fault=moved, force_std=force_std,
+                   impulse_period_s=IMPULSE_PERIOD_S if excitation == "impulse" else None)
+    if warm == 0.0:
+        return sim
+    n = int(round(duration_s * 100.0))
+    return replace(sim, y=sim.y[-n:], t_ns=sim.t_ns[:n], fault=fault)
 
 
 def learn_cell(task: dict) -> dict:
