@@ -291,7 +291,13 @@ def markdown(result: dict) -> str:
         f"**Speed-up 2 vs 1 workers: {result['speedup']:.2f}x** (median of the per-round ratios; target >= 1.7x); "
         f"2 workers vs the sequential loop: {result['speedup_vs_sequential']:.2f}x. Control, what the machine "
         f"gave two processes in the same rounds: 2 plain processes vs the sequential loop "
-        f"{result['control_speedup']:.2f}x.",
+        f"{result['control_speedup']:.2f}x; 2 workers took {1 / result['fleet_vs_control']:.2f}x the control's "
+        "time (median of the per-round ratios).",
+        "",
+        f"What the CPU time allows: 2 workers used {result['median_cpu_s']['2']:.2f} CPU-s where 1 worker used "
+        f"{result['median_cpu_s']['1']:.2f}, so with two free cores 2 workers would be "
+        f"{result['speedup_cpu_bound']:.2f}x faster than 1 (2 x CPU(1) / CPU(2); an estimate, not a wall-clock "
+        "measurement).",
         "",
         f"Scheduler overhead, from fleet runs of a replay that does nothing on 2 workers: "
         f"**{o['marginal_per_file_ms']:.1f} ms per file** (runs of {o['tasks']} tasks against runs of 1) and "
@@ -352,6 +358,9 @@ def main(argv: list[str] | None = None) -> int:
                        for k, v in times.items()},
         "sequential_per_file_s": m["per_file"],
         "speedup": statistics.median(a / b for a, b in zip(times["1"], times["2"], strict=True)),
+        # with two free cores, 2 workers would take their CPU time / 2: the speed-up the CPU time allows
+        "speedup_cpu_bound": 2 * statistics.median(m["cpu_s"]["1"]) / statistics.median(m["cpu_s"]["2"]),
+        "fleet_vs_control": statistics.median(a / b for a, b in zip(times["pool2"], times["2"], strict=True)),
         "control_speedup": statistics.median(a / b for a, b in zip(times["sequential"], times["pool2"],
                                                                    strict=True)),
         "speedup_vs_sequential": statistics.median(a / b for a, b in zip(times["sequential"], times["2"],
