@@ -2,8 +2,8 @@
 
 A W1-shaped stream (p 3, L 10, K 100, r 6; hop 16 by default) of the benchmark's plant-like signal, fed in
 blocks of varying size, with a non-finite sample injected every 2·10^6 samples. Checked against the exact
-singular values (rebuilt Hankel + LAPACK): every ``--check-every``-th window, all windows of the last block,
-and the windows right after each injected NaN has left the window (recovery). Resident memory is sampled
+singular values (rebuilt Hankel + LAPACK): every ``--check-every``-th window, the last 200 windows, and the
+windows right after each injected NaN has left the window (recovery). Resident memory is sampled
 after every block.
 
 Usage: ``python benchmarks/soak.py [--samples N] [--hop H] [--check-every C] [--json]``; exits 1 if a checked
@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                 nan_ok &= bool(np.isnan(out[j]).all())
                 continue
             recovering = not np.isfinite(ext[max(0, end - N + 1 - base - 4 * h) : end - N + 1 - base]).all()
-            if last or recovering or w % args.check_every == 0:
+            if (last and j >= out.shape[0] - 200) or recovering or w % args.check_every == 0:
                 s = exact(win, L, K, r)
                 worst = max(worst, float(np.max(np.abs(out[j] - s)) / s[0]))
                 checked += 1

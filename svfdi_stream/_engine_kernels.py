@@ -45,7 +45,8 @@ I_FALLBACKS = 7
 I_HAVE_Q = 8  # 1 once Q holds a subspace
 I_VALID = 9  # 1 when theta/V belong to the last emitted window
 I_STEPPED = 10  # windows in a row that needed an improvement step (then one is taken before checking)
-N_ISTATE = 11
+I_G_T = 11  # G holds the Gram of the window ending at this sample (-1: not valid)
+N_ISTATE = 12
 # float state
 F_MASS_G = 0  # Σ (‖a‖² + ‖b‖²) since the last exact rebuild: round-off scale of the lag products
 F_MASS_Z = 1  # the same since Z was last recomputed as G Q
@@ -96,6 +97,18 @@ def _assemble_gram(hist, s, p, L, G):
                 for b in range(p):
                     G[i * p + a, j * p + b] = blk[a, b]
                     G[j * p + b, i * p + a] = blk[a, b]
+
+
+@njit(**JIT)
+def _gram_at(hist, s, p, L, G, ist, t):
+    """Make G the Gram of the window ending at t (assembled from the lag products unless it already is).
+
+    While G is in use at every sample it is kept by its rank-2 changes instead (see ``update_kernel``); their
+    round-off is of the same size as that of the lag products, which ``F_MASS_G`` already counts.
+    """
+    if ist[I_G_T] != t:
+        _assemble_gram(hist, s, p, L, G)
+        ist[I_G_T] = t
 
 
 @njit(**JIT)
@@ -335,6 +348,8 @@ def update_kernel(
     za = np.empty(m)
     zb = np.empty(m)
     sig = np.empty(r)
+    va = np.empty(n)
+    vb = np.empty(n)
     # large hops: sliding Z, A, S costs ~4 n m flops per sample, more than one BLAS product G Q per window
     lazy = hop >= LAZY_HOP
     Om = np.empty((m, min(m, 2 * hop)))
@@ -372,8 +387,9 @@ def update_kernel(
             ist[I_DIRTY] = 0
             ist[I_SINCE] = 0
             fst[F_MASS_G] = 0.0
+            ist[I_G_T] = -1
             if ist[I_HAVE_Q] == 1:
-                _assemble_gram(hist, s, p, L, G)
+                _gram_at(hist, s, p, L, G, ist, t)
                 _refresh_products(G, Q, Z, A, S)
                 fst[F_MASS_Z] = 0.0
         else:
@@ -409,6 +425,16 @@ def update_kernel(
                 bb += bv * bv
                 ab += av * bv
             fst[F_MASS_G] += aa + bb
+            if ist[I_G_T] == t - 1:  # G in use every sample (hop 1): its rank-2 change beats a re-assembly
+                va[:] = flat[oa : oa + n]
+                vb[:] = flat[ob : ob + n]
+                for i in range(n):
+                    av = va[i]
+                    bv = vb[i]
+                    gi = G[i]
+                    for j in range(n):
+                        gi[j] += av * va[j] - bv * vb[j]
+                ist[I_G_T] = t
             if ist[I_HAVE_Q] == 1 and not lazy:
                 alpha[:] = 0.0
                 beta[:] = 0.0
@@ -443,7 +469,7 @@ def update_kernel(
         done = False
         have_g = False  # G assembled for this window
         if ist[I_HAVE_Q] == 1 and lazy:  # Z, A, S were not slid sample by sample: one product G Q instead
-            _assemble_gram(hist, s, p, L, G)
+            _gram_at(hist, s, p, L, G, ist, t)
             have_g = True
             _refresh_products(G, Q, Z, A, S)
             fst[F_MASS_Z] = 0.0
@@ -454,7 +480,7 @@ def update_kernel(
             # which saves one Ritz solve; every 16th such window is checked first, to notice when steps stop
             # being needed
             if ist[I_STEPPED] > 0 and ist[I_STEPPED] % 16 != 0 and n >= 2 * m:
-                _assemble_gram(hist, s, p, L, G)
+                _gram_at(hist, s, p, L, G, ist, t)
                 have_g = True
                 sketch = 2 * hop < m
                 if sketch:
@@ -478,7 +504,7 @@ def update_kernel(
                 if it == max_iter or (it >= 1 and err == np.inf):
                     break  # no certifiable gap below σ_r even after an improvement step: exact SVD
                 if not have_g:
-                    _assemble_gram(hist, s, p, L, G)
+                    _gram_at(hist, s, p, L, G, ist, t)
                     have_g = True
                 if err_round > 0.25 * tol:  # round-off of the sliding sums dominates: rebuild them
                     _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm)
@@ -486,7 +512,8 @@ def update_kernel(
                     ist[I_SINCE] = 0
                     fst[F_MASS_G] = 0.0
                     tr_g, fro2 = _gram_stats(hist, nrm, s, p, L)
-                    _assemble_gram(hist, s, p, L, G)
+                    ist[I_G_T] = -1
+                    _gram_at(hist, s, p, L, G, ist, t)
                     _refresh_products(G, Q, Z, A, S)
                     fst[F_MASS_Z] = 0.0
                 elif n >= 2 * m and _expand_step(
@@ -515,7 +542,8 @@ def update_kernel(
             ist[I_REBUILDS] += 1
             ist[I_SINCE] = 0
             fst[F_MASS_G] = 0.0
-            _assemble_gram(hist, s, p, L, G)
+            ist[I_G_T] = -1
+            _gram_at(hist, s, p, L, G, ist, t)
             _refresh_products(G, Q, Z, A, S)
             fst[F_MASS_Z] = 0.0
             _ritz(A, theta, V)

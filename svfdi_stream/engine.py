@@ -177,6 +177,7 @@ class WindowSVD:
             self._ist[k.I_SINCE] = 0
             self._ist[k.I_VALID] = 0
             self._ist[k.I_STEPPED] = 0
+            self._ist[k.I_G_T] = -1
         else:
             self._tail = np.zeros((0, self.channels))
             self._last_u = None
