@@ -145,6 +145,7 @@ class Monitor:
         n = feats.shape[0]
         q = len(self.parameters)
         if n == 0:
+            self.last_ratios = {}
             self._samples_since_reset += y.shape[0]
             return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters))
         ends = self._feature.end_index - self._samples_since_reset

@@ -118,3 +118,14 @@ def test_summary_fields(signature, k2_run):
     assert s["first_alarm_s"] == a["raised_s"]
     assert {h["parameter"] for h in a["isolation"]} == {"k1", "k2", "k3", "k4"}
     assert mon.rank == signature.config.rank and mon.channels == PLANT.channels
+
+
+def test_per_test_ratios_make_up_the_statistic(signature, k2_run):
+    mon = Monitor(signature)
+    up = mon.update(k2_run.y, k2_run.t_ns)
+    r = mon.last_ratios
+    assert set(r) == {"omnibus", "glr", "cusum"}
+    np.testing.assert_allclose(np.maximum.reduce([r["omnibus"], r["glr"], r["cusum"]]), up.windows.statistic)
+    assert (r["cusum"] >= 0).all()
+    mon.update(k2_run.y[:3], k2_run.t_ns[-1] + 1 + np.arange(3))
+    assert mon.last_ratios == {}
