@@ -425,7 +425,7 @@ def update_kernel(
                 bb += bv * bv
                 ab += av * bv
             fst[F_MASS_G] += aa + bb
-            if ist[I_G_T] == t - 1:  # G in use every sample (hop 1): its rank-2 change beats a re-assembly
+            if hop == 1 and ist[I_G_T] == t - 1:  # G in use at every sample: its rank-2 change beats re-assembly
                 va[:] = flat[oa : oa + n]
                 vb[:] = flat[ob : ob + n]
                 for i in range(n):
