@@ -181,7 +181,8 @@ class Transition:
 class AlarmState:
     """Alarm state machine with a minimum duration and raise/clear hysteresis.
 
-    Raises after ``raise_windows`` consecutive windows with ratio = statistic / threshold ≥ 1; clears after
+    Raises after ``raise_windows`` consecutive windows with ratio = statistic / threshold ≥ 1 (or at once
+    for an exceedance of an accumulating statistic, ``sustained``); clears after
     ``clear_windows`` consecutive windows with ratio < ``clear_ratio``. Between, the state holds.
     """
 
@@ -196,12 +197,16 @@ class AlarmState:
         self._below = 0
         self.count = 0
 
-    def step(self, ratio: float) -> str | None:
-        """Feed one window's statistic/threshold ratio; returns "raised", "cleared" or None."""
+    def step(self, ratio: float, *, sustained: bool = False) -> str | None:
+        """Feed one window's statistic/threshold ratio; returns "raised", "cleared" or None.
+
+        ``sustained``: the exceedance comes from a statistic that already accumulates over windows (a
+        CUSUM), whose own build-up is the minimum duration; it raises at once.
+        """
         event = None
         if not self.active:
             self._above = self._above + 1 if ratio >= 1.0 else 0
-            if self._above >= self.raise_windows:
+            if self._above >= self.raise_windows or (sustained and ratio >= 1.0):
                 self.active, self._below, event = True, 0, "raised"
         else:
             self._below = self._below + 1 if ratio < self.clear_ratio else 0

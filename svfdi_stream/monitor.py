@@ -5,7 +5,8 @@ directional GLR (when the signature has fault directions) and a CUSUM: two-sided
 standardised projections when there are directions, else over T². Each test is thresholded at its own
 calibrated threshold; the window's ``statistic`` is the largest ratio statistic / threshold over the
 tests, so ``threshold`` is 1. The alarm state machine raises after ``raise_windows`` consecutive windows at
-or above 1 and clears after ``clear_windows`` consecutive windows below ``clear_ratio``. The onset estimate
+or above 1 (at once when the CUSUM is above its threshold: its build-up is its own minimum duration) and
+clears after ``clear_windows`` consecutive windows below ``clear_ratio``. The onset estimate
 is the end of the last window at which the CUSUM (for the directional one: the sum that is largest) was at
 zero before the raise. The isolation ranks the parameters on the feature pooled over every window that
 starts at or after the onset (all windows since the onset when none does yet), at the raise and again at
@@ -188,7 +189,7 @@ class Monitor:
             self._cum = pools[i].copy() if self._cum is None else self._cum + pools[i]
             self._t_hist.append(t)
             self._cum_hist.append(self._cum.copy())
-            kind = self._state.step(float(ratio[i]))
+            kind = self._state.step(float(ratio[i]), sustained=c >= self._h_cusum)
             if kind == "raised":
                 onset = self._reset_t if self._reset_t is not None and self._reset_t < t else None
                 iso = self._isolate(onset, t)

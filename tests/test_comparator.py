@@ -113,3 +113,12 @@ def test_shape_validation(model):
         Omnibus(mean=np.zeros(3), precision=np.eye(3)).update(np.zeros((2, 4)))
     with pytest.raises(ConfigError):
         DirectionalCusum(scale=np.array([1.0, 0.0]))
+
+
+def test_an_accumulating_statistic_raises_at_once():
+    st = AlarmState(raise_windows=2)
+    assert st.step(1.2) is None  # one window of a per-window statistic is not enough
+    st2 = AlarmState(raise_windows=2)
+    assert st2.step(1.2, sustained=True) == "raised"  # a CUSUM's build-up is its own minimum duration
+    st3 = AlarmState(raise_windows=2)
+    assert st3.step(0.9, sustained=True) is None
