@@ -7,18 +7,23 @@ Hankel H(s) (n × K) and the Gram G(s) = H Hᵀ (n × n), whose p × p blocks ar
     G_ij(s) = R_{j-i}(s + i)   (j >= i, transposed below the diagonal),
     R_d(u)  = Σ_{c<K} y[u + c] y[u + c + d]ᵀ.
 
-So G is never stored: ``hist[d, u mod L]`` holds R_d(u) for the L start times u the current window needs,
-and one new sample costs only the L new lag products (each a rank-2 sliding update of the previous one).
-The tracked subspace Q (n × m, orthonormal) is kept with Z = G Q, A = Qᵀ Z and S = Zᵀ Z; when the window
-slides, G changes by a aᵀ - b bᵀ (a the newest column of H, b the one that left) and so
+The lag products carry the window: ``hist[d, u mod L]`` holds R_d(u) for the L start times u the current
+window needs, and one new sample costs only the L new lag products (each a rank-2 sliding update of the
+previous one). The dense G is only assembled from them when a window needs a product with it (at hop 1,
+where that is every window, it is kept by its rank-2 changes instead). The tracked subspace Q (n × m,
+orthonormal) is kept with Z = G Q, A = Qᵀ Z and S = Zᵀ Z; when the window slides, G changes by a aᵀ - b bᵀ
+(a the newest column of H, b the one that left) and so
 
     Z += a (Qᵀa)ᵀ - b (Qᵀb)ᵀ,   A += (Qᵀa)(Qᵀa)ᵀ - (Qᵀb)(Qᵀb)ᵀ,   S updated alike,
 
-all O(n m) per sample. At each window the Ritz pairs (θ_i, V) of A give σ_i ≈ √θ_i, and a residual
-certificate (see ``_certify``) bounds |σ_i - √θ_i|; when it is too loose the subspace is improved by a
-block Rayleigh-Ritz step on [Ritz vectors, their residuals] (``_expand_step``: one product G W, the only
-O(n² m) work; plain orthogonal iteration where that step cannot be formed) until it passes, and if it still
-does not pass the window falls back to the exact SVD of H (LAPACK), which also restarts Q.
+all O(n m) per sample (from hop ``LAZY_HOP`` on, Z = G Q is recomputed once per window instead). At each
+window the Ritz pairs (θ_i, V) of A give σ_i ≈ √θ_i, and a residual certificate (see ``_certify``) bounds
+|σ_i - √θ_i|; when it is too loose the subspace is improved by a block Rayleigh-Ritz step on [Ritz vectors,
+residual directions] (``_expand_step``: one product G W with W of k columns, the only O(n² k) work; k is
+about 2 hop at small hops, since that is the rank of the change; plain orthogonal iteration where the step
+cannot be formed) until it passes, and if it still does not pass the window falls back to the exact SVD of
+H (LAPACK), which also restarts Q. Windows that follow ones that needed a step take one before the first
+check.
 
 State vectors (int ``ist``, float ``fst``) are indexed by the constants below.
 """
