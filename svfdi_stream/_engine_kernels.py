@@ -105,6 +105,16 @@ def _assemble_gram(hist, s, p, L, G):
 
 
 @njit(**JIT)
+def _window_is_zero(ring, Nr, t, p, N):
+    b0 = _row(Nr, t, t - N + 1)
+    for j in range(N):
+        for c in range(p):
+            if ring[b0 + j, c] != 0.0:
+                return False
+    return True
+
+
+@njit(**JIT)
 def _gram_at(hist, s, p, L, G, ist, t):
     """Make G the Gram of the window ending at t (assembled from the lag products unless it already is).
 
@@ -266,8 +276,8 @@ def _certify(theta, V, S, r, tr_g, fro2, mass_g, mass_z, n, tol):
     """
     m = theta.shape[0]
     th1 = max(theta[0], 0.0)
-    if not th1 > 0.0:
-        return 0.0, 0.0
+    if not th1 > 0.0:  # the subspace sees nothing of G (zero windows are handled before): not certified
+        return np.inf, 0.0
     e_g = 2.0 * EPS * (mass_g + mass_z) + 2.0 * n * EPS * np.sqrt(max(fro2, 0.0))
     floor_s = 4.0 * EPS * (th1 * mass_z + m * th1 * th1)
     rho_r2 = 0.0
@@ -471,6 +481,20 @@ def update_kernel(
             continue
         # ---- a window ends here: certified Ritz values, improved or replaced when the bound fails ----
         tr_g, fro2 = _gram_stats(hist, nrm, s, p, L)
+        if not 1e-280 < fro2 < 1e280:  # ‖G‖_F² at the edge of the float range (or a window of zeros)
+            if _window_is_zero(ring, Nr, t, p, N):
+                sig[:] = 0.0
+            else:  # squares of the samples overflow or underflow: only the SVD of H itself is safe
+                _exact_window(ring, Nr, t, p, L, K, m, Q, sig)
+                ist[I_FALLBACKS] += 1
+                ist[I_HAVE_Q] = 0  # Z = G Q cannot be kept at this scale; rebuilt from the data later
+                ist[I_DIRTY] = 1
+            out[n_out, :] = sig
+            n_out += 1
+            ist[I_WINDOWS] += 1
+            ist[I_VALID] = 0
+            ist[I_STEPPED] = 0
+            continue
         done = False
         have_g = False  # G assembled for this window
         if ist[I_HAVE_Q] == 1 and lazy:  # Z, A, S were not slid sample by sample: one product G Q instead

@@ -205,3 +205,17 @@ def test_benchmark_shaped_stream_within_contract(hop):
     got = feed(eng, y, [150, 1, 7, 300])
     assert max_rel_err(got, reference(y, L, K, r, hop)) <= TOL
     assert eng.state.iterations > 0
+
+
+def test_extreme_scales_and_zero_windows():
+    # squares of 1e160 overflow and of 1e-160 underflow: those windows must still come out right (exactly)
+    p, L, K, r = 3, 4, 30, 3
+    y = np.random.default_rng(11).standard_normal((500, p))
+    y[150:260] *= 1e160
+    y[300:340] *= 1e-160
+    y[400:450] = 0.0
+    got = feed(WindowSVD(channels=p, rows=L, cols=K, rank=r), y, [37, 1, 90, 120])
+    want = reference(y, L, K, r)
+    zero = want[:, 0] == 0.0
+    assert zero.any() and (got[zero] == 0.0).all()
+    assert max_rel_err(got[~zero], want[~zero]) <= TOL
