@@ -60,17 +60,18 @@ CHAIN4_WINDOW_S = 68.3  # the auto-configured chain4 window: the reference for t
 # What the committed full run shows, written after reading it (``--render`` re-renders the markdown).
 FINDINGS = """
 Full grid, not reduced: 3 plants × 2 excitations × 3 SNRs × every parameter × 5 drops × abrupt/ramp =
-1800 fault runs, plus 36 h of nominal runs and the chain4 targets.
+1800 fault runs, plus 36 h of nominal runs and the chain4 targets (about 5 min on 2 processes).
 
 - chain4 targets (labelled directions of k1-k4, default 1 false alarm per 24 h): all 20 spring drops of
-  5 % detected; 17/20 within 120 s, the three others k4 at 130, 130 and 141 s (k4, the softest spring on
-  the lightest mass, moves the feature least: its 5 % drop sits just under one window's GLR threshold and
-  the CUSUM needs a few windows more); top-1 isolation 20/20; drift estimate within 0.65 points (median
-  0.18). 24 one-hour nominal runs: 1 alarm (0.042/h measured against 0.042/h calibrated); excitation ×2:
-  0 in 2 h, ×0.5: 1 in 2 h (the simulator scales its measurement noise with the excitation, so a level
-  change is a scaled nominal run, and that alarm is an ordinary false alarm at the calibrated rate).
-- Unlabelled signature (omnibus T² and its CUSUM only): all 20 drops of 10 % detected, k1-k3 mostly by
-  T² within 39-96 s, k4 only by the CUSUM after 152-232 s.
+  5 % detected; 19/20 within 120 s, the other one k4 at 130 s (k4, the softest spring on the lightest
+  mass, moves the feature least: its 5 % drop sits just under one window's GLR threshold, and the CUSUM
+  needs a few windows of full coverage); top-1 isolation 20/20; drift estimate within 0.65 points
+  (median 0.18). 24 one-hour nominal runs: 1 alarm (0.042/h measured against 0.042/h calibrated);
+  excitation ×2: 0 in 2 h, ×0.5: 1 in 2 h (the simulator scales its measurement noise with the
+  excitation, so a level change is a scaled nominal run, and the features are scale invariant: that
+  alarm is an ordinary false alarm at the calibrated rate).
+- Unlabelled signature (omnibus T² and its CUSUM only): all 20 drops of 10 % detected, k1-k3 within
+  39-96 s (mostly T²), k4 only by the CUSUM after 141-220 s.
 - Ambient grid: every mass and spring drop of 5 % or more is detected on chain4 and paper-coupled at all
   three SNRs, and on paper-uncoupled at 40 dB; paper-uncoupled's slow third mass (m3, k3: 0.1 Hz) drops to
   83 % at 30 dB and 33 % at 20 dB (its signature lists m3 and k3 as not reliably detectable there). No
@@ -78,18 +79,18 @@ Full grid, not reduced: 3 plants × 2 excitations × 3 SNRs × every parameter �
   reads at most 0.67 with the dampers counted. Top-1 isolation among all 12 (or 9) model directions is
   1.00 on chain4, 0.83-1.00 on paper-coupled, 0.33-1.00 per parameter on paper-uncoupled, whose m_i and
   k_i act on one mode each and cannot be told apart (listed under isolability). 1 % drops are mostly
-  missed; 2 % are detected in 0-50 % of the runs. No false alarm in any ambient cell's 2 h of nominal runs
-  or before any onset.
+  missed (0-25 %); 2 % are detected in 0-50 % of the runs. No false alarm in any ambient cell's 2 h of
+  nominal runs or before any onset.
 - Impulse grid (one impulse every 30 s, sv feature phase-locked to the period by the auto-configuration):
-  detection is high (0.67-1.00 at 5 %, 1 % drops included on chain4 and paper-coupled) but isolation is
-  poor (top-1 0-0.43): the singular-value magnitudes of one window carry too little direction for 9-12
-  parameters, and the isolability matrix of those signatures says many pairs cannot be told apart.
-  chain4 impulse at 20 dB: 30 alarms before the onset in the fault runs and 1 in 2 h of nominal runs,
-  a calibration that did not hold there.
-- Ramps (300 s) are detected with the ramp's delay added; their drift estimate (pooled since the onset) is
-  within 1.2 points on chain4 ambient.
-- Cost per window of the whole monitor update at the chain4 default configuration: about 0.5-1 ms on one
-  thread (1035 µs in this run on a shared 2-core machine; 528 µs in an earlier run of the same code).
+  detection is high (0.56-1.00 at 5 %, and 1 % drops are detected in 44-89 % of the runs) but isolation
+  is poor (top-1 0.08-0.43 at 5 %): the normalised singular-value magnitudes carry too little direction
+  for 9-12 parameters, and the isolability matrix of those signatures says many pairs cannot be told
+  apart. chain4 impulse at 20 dB: 34 alarms before the onset in the fault runs and 1 in 2 h of nominal
+  runs, a calibration that did not hold there (3 before onset at 30 dB).
+- Ramps (300 s) are detected with the ramp's delay added; their drift estimate (pooled since the onset)
+  is within 1.2 points (median) on chain4 ambient.
+- Cost per window of the whole monitor update at the chain4 default configuration: 676 µs on one thread
+  in this run (528-1035 µs over runs of the same code on the shared 2-core machine).
 """
 
 
