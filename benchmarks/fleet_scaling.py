@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/fleet_scaling.py                # 20 recordings of 30 min, results in benchmarks/results/
+    python benchmarks/fleet_scaling.py                # 20 recordings of 1 h, results in benchmarks/results/
     python benchmarks/fleet_scaling.py --quick        # smoke run: 4 short recordings, nothing written
 
 What is measured (wall clock, ``--repeat`` rounds of the four runs side by side, clusters started and warmed up
@@ -42,6 +42,7 @@ from types import SimpleNamespace
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 RESULTS = Path(__file__).resolve().parent / "results"
+QUIET_CORES = 1.8  # a round counts as quiet when two spinning processes got this many cores around it
 
 
 def noop_replay(path, signature, *, topic=None, output=None):
@@ -130,6 +131,21 @@ def _pool_replay(job: tuple[str, str, str]) -> float:
     return _cpu_s() - c0
 
 
+def _spin(_: int) -> tuple[float, float]:
+    """A fixed pure-Python loop: wall and CPU seconds it took in this process."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    x = 0
+    for i in range(2_000_000):
+        x += i
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
+def cores_available(pool) -> float:
+    """CPU seconds per wall second that two spinning processes of ``pool`` get now (2.0 on a free machine)."""
+    two = pool.map(_spin, range(2), chunksize=1)
+    return sum(c for _, c in two) / max(w for w, _ in two)
+
+
 def run_pool(pool, paths: list[str], signature_path: str, outputs: list[str]) -> tuple[float, float]:
     """Wall and CPU seconds of the recordings replayed by a pool of plain processes (no Dask)."""
     t0 = time.perf_counter()
@@ -160,6 +176,7 @@ def measure(paths: list[str], signature_path: str, folder: Path, repeat: int) ->
     times: dict[str, list[float]] = {k: [] for k in names}
     cpu_s: dict[str, list[float]] = {k: [] for k in names}
     per_file: list[list[float]] = []
+    cores: list[list[float]] = []  # per round: cores available before and after it
     pool = multiprocessing.get_context("spawn").Pool(2)
     try:
         pool.map(_pool_replay, [(paths[0], signature_path, outs["pool"][0])] * 2, chunksize=1)  # warm-up
@@ -169,6 +186,7 @@ def measure(paths: list[str], signature_path: str, folder: Path, repeat: int) ->
                 c.run(_warm, paths[0], signature_path)
             reports: dict[str, dict] = {}
             for r in range(repeat):
+                cores.append([cores_available(pool)])
                 order = names[r % len(names):] + names[:r % len(names)]
                 for name in order:
                     if name == "sequential":
@@ -183,11 +201,14 @@ def measure(paths: list[str], signature_path: str, folder: Path, repeat: int) ->
                                                                 folder / f"out{name}")
                     times[name].append(seconds)
                     cpu_s[name].append(cpu)
+                cores[-1].append(cores_available(pool))
                 print(f"round {r + 1}/{repeat}: " + ", ".join(f"{k} {v[-1]:.2f} s" for k, v in times.items())
-                      + f"; load {os.getloadavg()[0]:.1f}", file=sys.stderr)
+                      + f"; load {os.getloadavg()[0]:.1f}, cores available before/after "
+                      + "/".join(f"{c:.2f}" for c in cores[-1]), file=sys.stderr)
     finally:
         pool.terminate()
-    return {"times": times, "cpu_s": cpu_s, "per_file": per_file, "summaries": summaries, "reports": reports}
+    return {"times": times, "cpu_s": cpu_s, "cores_available": cores, "per_file": per_file,
+            "summaries": summaries, "reports": reports}
 
 
 def _output_content(path: str) -> tuple:
@@ -233,7 +254,8 @@ def time_overhead(signature_path: str, files: int, repeat: int) -> dict:
     paths = [f"unit{i:04d}.mcap" for i in range(files)]
     with fleet.connect(workers=2) as client:
         address = client.scheduler.address
-        fleet.replay_many(paths[:4], signature, scheduler=address, replay=noop_replay)  # warm-up
+        for n in (4, 1):  # warm-up
+            fleet.replay_many(paths[:n], signature, scheduler=address, replay=noop_replay)
         runs: dict[int, list[float]] = {1: [], files: []}
         for _ in range(repeat):
             for n in runs:
@@ -288,7 +310,11 @@ def markdown(result: dict) -> str:
         "machine with other work running, 2 workers get fewer than 2 cores and the wall-time speed-up shows "
         "it; the CPU time shows what the fleet costs.",
         "",
-        f"**Speed-up 2 vs 1 workers: {result['speedup']:.2f}x** (median of the per-round ratios; target >= 1.7x); "
+        f"**Speed-up 2 vs 1 workers: {result['speedup']:.2f}x** over all rounds, "
+        + (f"**{result['speedup_quiet_rounds']:.2f}x in the {len(result['quiet_rounds'])} quiet rounds** "
+           if result["quiet_rounds"] else "no quiet round ")
+        + f"(rounds {', '.join(str(r + 1) for r in result['quiet_rounds']) or '-'}: two spinning processes got "
+        f">= {QUIET_CORES} cores before and after them); median of the per-round ratios; target >= 1.7x; "
         f"2 workers vs the sequential loop: {result['speedup_vs_sequential']:.2f}x. Control, what the machine "
         f"gave two processes in the same rounds: 2 plain processes vs the sequential loop "
         f"{result['control_speedup']:.2f}x; 2 workers took {1 / result['fleet_vs_control']:.2f}x the control's "
@@ -319,9 +345,9 @@ def markdown(result: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--files", type=int, default=20)
-    parser.add_argument("--duration", type=float, default=1800.0, help="seconds per recording")
+    parser.add_argument("--duration", type=float, default=3600.0, help="seconds per recording")
     parser.add_argument("--nominal", type=float, default=1200.0, help="seconds of nominal data for the signature")
-    parser.add_argument("--repeat", type=int, default=5, help="rounds of the four runs")
+    parser.add_argument("--repeat", type=int, default=7, help="rounds of the four runs")
     parser.add_argument("--quick", action="store_true", help="smoke run: 4 short recordings, nothing written")
     parser.add_argument("-o", "--output", default=str(RESULTS / "fleet_scaling"),
                         help="results path without suffix (.json and .md are written)")
@@ -341,6 +367,8 @@ def main(argv: list[str] | None = None) -> int:
         overhead = time_overhead(signature, 50 if args.quick else 400, args.repeat)
         samples = sum(s["samples"] for s in summaries)
     times = m["times"]
+    # a round is quiet when two spinning processes got >= 1.8 cores both before and after it
+    quiet = [r for r, c in enumerate(m["cores_available"]) if min(c) >= QUIET_CORES]
     med = {k: statistics.median(v) for k, v in times.items()}
     result = {
         "command": command,
@@ -358,6 +386,9 @@ def main(argv: list[str] | None = None) -> int:
                        for k, v in times.items()},
         "sequential_per_file_s": m["per_file"],
         "speedup": statistics.median(a / b for a, b in zip(times["1"], times["2"], strict=True)),
+        "cores_available_per_round": m["cores_available"],
+        "quiet_rounds": quiet,
+        "speedup_quiet_rounds": statistics.median(times["1"][r] / times["2"][r] for r in quiet) if quiet else None,
         # with two free cores, 2 workers would take their CPU time / 2: the speed-up the CPU time allows
         "speedup_cpu_bound": 2 * statistics.median(m["cpu_s"]["1"]) / statistics.median(m["cpu_s"]["2"]),
         "fleet_vs_control": statistics.median(a / b for a, b in zip(times["pool2"], times["2"], strict=True)),
