@@ -210,6 +210,7 @@ def replay_file(
     error: SvfdiError | None = None
     interrupted = False
     state = RunState()
+    status, detail = "failed", "stopped by an unexpected error"
     try:
         if output is not None:
             from svfdi_stream.io.writer import OutputRecording
@@ -235,10 +236,12 @@ def replay_file(
         except KeyboardInterrupt:
             interrupted = True
         finish_monitor(monitor, sinks, state)
+        status, detail = ("interrupted", "interrupted") if interrupted else \
+            ("failed", str(error)) if error is not None else ("completed", "")
     finally:
         if progress is not None:
             progress.close()
-        _close_all(sinks)
+        close_sinks(sinks, status, detail)
     summary = {"recording": str(path), "samples": int(state.samples)}
     summary.update(monitor.summary(state.t_first_ns if state.t_first_ns is not None else 0))
     if error is not None:
@@ -248,12 +251,21 @@ def replay_file(
     return ReplayResult(summary, error, interrupted, state.events)
 
 
-def _close_all(sinks: Sequence[Sink]) -> None:
-    """Close every sink even if one fails; re-raise the first failure afterwards."""
+def close_sinks(sinks: Sequence[Sink], status: str = "completed", detail: str = "") -> None:
+    """Close every sink even if one fails, then re-raise the first failure.
+
+    Output recordings also record how the run ended (``status``: completed, interrupted or failed, with a
+    ``detail`` line), so a reader can tell a finished file of a cut run from one of a whole run.
+    """
+    from svfdi_stream.io.output import OutputRecording
+
     first: BaseException | None = None
     for sink in sinks:
         try:
-            sink.close()
+            if isinstance(sink, OutputRecording):
+                sink.close(status, detail)
+            else:
+                sink.close()
         except BaseException as exc:  # noqa: BLE001 - keep closing the others
             first = first or exc
     if first is not None:

@@ -101,6 +101,7 @@ def test_output_recording_agrees_with_the_json(k2_summary):
     assert len(raised) == 1
     assert raised[0].isolation[0].parameter == summary["alarms"][0]["isolation_at_raise"][0]["parameter"]
     assert any("k2" in entry["message"] for entry in got.log)  # the foxglove.Log copy of the alarm
+    assert got.metadata["svfdi.status"]["status"] == "completed"
     meta = got.metadata["svfdi"]
     assert "signature_sha256" in json.dumps(meta) or any("sha" in k for k in meta)
 
@@ -169,7 +170,10 @@ def test_truncated_recording_replays_what_is_readable_and_finishes_the_output(tm
     assert len(err) == 1 and str(bad) in err[0] and "damaged from byte" in err[0]
     assert "Traceback" not in captured.err
     assert _finished(out)
-    assert len(read_output(out).windows.t_ns) == summary["windows"]
+    got = read_output(out)
+    assert len(got.windows.t_ns) == summary["windows"]
+    assert got.metadata["svfdi.status"]["status"] == "failed"
+    assert "damaged from byte" in got.metadata["svfdi.status"]["detail"]
 
 
 def test_channels_differing_from_the_signature_are_refused(capsys):
@@ -216,4 +220,6 @@ def test_interrupted_realtime_replay_finishes_its_output(tmp_path, sig):
     summary = json.loads(stdout)
     assert 0 < summary["samples"] < 60_000  # stopped part-way, at 40x real time
     assert _finished(out)
-    assert len(read_output(out).windows.t_ns) == summary["windows"]
+    got = read_output(out)
+    assert len(got.windows.t_ns) == summary["windows"]
+    assert got.metadata["svfdi.status"]["status"] == "interrupted"

@@ -174,8 +174,8 @@ def run(args: argparse.Namespace) -> int:
                 interrupted = True
             rp.finish_monitor(monitor, sinks, state, on_event=printer)
         finally:
-            _close_sinks(sinks, "interrupted" if interrupted else ("failed" if error else "completed"),
-                         str(error or ""))
+            rp.close_sinks(sinks, "interrupted" if interrupted else ("failed" if error else "completed"),
+                           str(error or ""))
 
     summary: dict[str, Any] = {"recording": recording.path, "samples": int(state.samples)}
     summary.update(monitor.summary(state.t_first_ns if state.t_first_ns is not None else 0))
@@ -218,7 +218,8 @@ def _tracked(blocks: Any, last: list[int]) -> Any:
 def _make_sinks(args: argparse.Namespace, signature: Any, monitor: Any, recording: Any) -> list[Any]:
     """The sinks the options ask for; the list is filled as they open so that all opened get closed."""
     from svfdi_stream import foxglove_sink
-    from svfdi_stream.replay import output_metadata
+    from svfdi_stream.replay import close_sinks, output_metadata
+    from svfdi_stream.rerun_sink import feature_label
     from svfdi_stream.rerun_sink import sink_from_args as rerun_sink_from_args
 
     sinks: list[Any] = []
@@ -236,27 +237,11 @@ def _make_sinks(args: argparse.Namespace, signature: Any, monitor: Any, recordin
             print(f"svfdi monitor: Foxglove WebSocket server at {fox.url} (Foxglove: Open connection → "
                   "Foxglove WebSocket)", file=sys.stderr, flush=True)
         rr = rerun_sink_from_args(args, channels=recording.channels, rank=monitor.rank,
-                                  parameters=monitor.parameters, live=True)
+                                  parameters=monitor.parameters, live=True,
+                                  feature_label=feature_label(monitor.config))
         if rr is not None:
             sinks.append(rr)
     except BaseException:
-        _close_sinks(sinks, "failed", "could not open every output")
+        close_sinks(sinks, "failed", "could not open every output")
         raise
     return sinks
-
-
-def _close_sinks(sinks: list[Any], status: str, detail: str) -> None:
-    """Close every sink even if one fails (the output MCAP records how the run ended)."""
-    from svfdi_stream.io.output import OutputRecording
-
-    first: BaseException | None = None
-    for sink in sinks:
-        try:
-            if isinstance(sink, OutputRecording):
-                sink.close(status, detail)
-            else:
-                sink.close()
-        except BaseException as exc:  # noqa: BLE001 - close the others first
-            first = first or exc
-    if first is not None:
-        raise first
