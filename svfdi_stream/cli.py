@@ -8,6 +8,7 @@ own hierarchy (and OS errors on files) become one line on stderr and exit code 2
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from importlib import import_module
@@ -44,7 +45,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: BLAS thread pools the command line keeps at one thread unless the environment says otherwise: the
+#: monitor's matrices are small (tens to a few hundred rows), where a multithreaded BLAS spins more than it
+#: computes (a replay took 1.4x the CPU time); fleet workers inherit the setting. Set before numpy loads.
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    for name in BLAS_THREAD_VARIABLES:
+        os.environ.setdefault(name, "1")
     parser = build_parser()
     args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
     if not getattr(args, "command", None):
