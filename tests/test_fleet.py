@@ -49,7 +49,9 @@ def client():
 
 @pytest.fixture()
 def scheduler(client):
-    client.wait_for_workers(2, timeout=30)
+    # tests before this one kill workers; their nannies restart them, which took over 30 s on a loaded
+    # 2-core CI machine (numpy, numba and scipy imports in a fresh process): wait long enough for that
+    client.wait_for_workers(2, timeout=180)
     return client.scheduler.address
 
 
