@@ -170,6 +170,8 @@ def replay_file(
     signature: Any,
     *,
     topic: str | None = None,
+    field: str | None = None,
+    channels: Sequence[str] | None = None,
     output: str | Path | None = None,
     extra_sinks: Sequence[Sink | Callable[[Any, Any], Sink | None]] = (),
     realtime: bool = False,
@@ -183,6 +185,7 @@ def replay_file(
     path : recording to replay
     signature : Signature or path of a signature JSON file
     topic : the input topic (found automatically when only one fits)
+    field, channels : which JointState array holds the samples; channel names for a recording without them
     output : optional output MCAP path (finished on every exit path)
     extra_sinks : further sinks (Rerun, Foxglove), or factories ``f(monitor, recording) -> Sink | None``
         called once the monitor exists (a sink that needs the rank or parameter names); closed here too
@@ -201,7 +204,7 @@ def replay_file(
 
     if not isinstance(signature, Signature):
         signature = Signature.load(signature)
-    recording = Recording(path, topic=topic)
+    recording = Recording(path, topic=topic, field=field, channels=channels)
     signature.check_channels(recording.channels, file=str(path))
     monitor = Monitor(signature)
 

@@ -223,3 +223,54 @@ def test_interrupted_realtime_replay_finishes_its_output(tmp_path, sig):
     got = read_output(out)
     assert len(got.windows.t_ns) == summary["windows"]
     assert got.metadata["svfdi.status"]["status"] == "interrupted"
+
+
+def _unnamed_array_recording(path: Path, t_ns: np.ndarray, y: np.ndarray) -> None:
+    """Float64MultiArray without channel names (no metadata, an empty dimension label)."""
+    with open(path, "wb") as f:
+        w = Ros2Writer(f)
+        schema = w.register_msgdef("std_msgs/msg/Float64MultiArray", cdr.FLOAT64_MULTI_ARRAY_DEF)
+        p = y.shape[1]
+        for k in range(len(t_ns)):
+            msg = {"layout": {"dim": [{"label": "", "size": p, "stride": p}], "data_offset": 0},
+                   "data": y[k].tolist()}
+            w.write_message("/arr", schema, msg, log_time=int(t_ns[k]))
+        w.finish()
+
+
+def test_channels_option_names_an_unnamed_array_recording(tmp_path, capsys):
+    rec = Recording(NOMINAL)
+    t, y, _ = rec.read_all()
+    path = tmp_path / "unnamed.mcap"
+    _unnamed_array_recording(path, t + 10**18, y)
+    rc = main(["replay", str(path), "--signature", str(SIG)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "unnamed.mcap" in err[0]  # no names: refused, not guessed
+    rc_a, a, _ = replay_json(capsys, NOMINAL, "--signature", SIG)
+    rc_b, b, _ = replay_json(capsys, path, "--signature", SIG, "--channels", ",".join(rec.channels))
+    assert rc_a == rc_b == 0
+    a.pop("recording"), b.pop("recording")
+    assert a == b
+
+
+def test_field_option_reads_another_jointstate_array(tmp_path, capsys):
+    rec = Recording(NOMINAL)
+    t, y, _ = rec.read_all()
+    path = tmp_path / "velocity.mcap"
+    epoch = 1_765_800_000 * 10**9
+    with open(path, "wb") as f:  # the plant outputs in JointState.velocity, noise in position
+        w = Ros2Writer(f)
+        schema = w.register_msgdef("sensor_msgs/msg/JointState", cdr.JOINT_STATE_DEF)
+        noise = np.random.default_rng(5).standard_normal(y.shape)
+        for k in range(len(t)):
+            s = int(t[k]) + epoch
+            w.write_message("/joint_states", schema, {
+                "header": {"stamp": {"sec": s // 10**9, "nanosec": s % 10**9}, "frame_id": ""},
+                "name": list(rec.channels), "position": noise[k].tolist(), "velocity": y[k].tolist(),
+                "effort": []}, log_time=s)
+        w.finish()
+    rc_a, a, _ = replay_json(capsys, NOMINAL, "--signature", SIG)
+    rc_b, b, _ = replay_json(capsys, path, "--signature", SIG, "--field", "velocity")
+    assert rc_a == rc_b == 0
+    a.pop("recording"), b.pop("recording")
+    assert a == b

@@ -18,6 +18,8 @@ import re
 import sys
 from typing import Any
 
+from svfdi_stream.commands.replay import parse_channels
+
 _FAULT_REC = re.compile(r"^(?P<param>[A-Za-z_]\w*)=(?P<drift>[+-]?(?:\d+(?:\.\d*)?|\.\d+))(?P<pct>%?):(?P<path>.+)$")
 
 
@@ -26,6 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", required=True, metavar="SIG.json", help="signature file to write")
     parser.add_argument("--topic", metavar="T", help="input topic (found automatically when only one fits)")
     parser.add_argument("--field", metavar="F", help="which field holds the samples (see svfdi replay)")
+    parser.add_argument("--channels", metavar="A,B,...", type=parse_channels, dest="names",
+                        help="channel names when the recordings have none (see svfdi replay)")
     parser.add_argument("--feature", choices=("auto", "sv", "subspace"), default="auto",
                         help="sv: the paper's normalised singular values (impulse data); subspace: principal "
                              "angles to the nominal subspace (ambient data); auto: chosen from the data")
@@ -72,14 +76,15 @@ def _sha256(path: str) -> str:
 
 
 def read_segments(path: str, *, topic: str | None, field: str | None,
-                  channels: tuple[str, ...] | None) -> tuple[Any, list, dict[str, Any]]:
+                  channels: tuple[str, ...] | None, names: tuple[str, ...] | None = None
+                  ) -> tuple[Any, list, dict[str, Any]]:
     """The recording, its gap-free finite segments and a provenance entry."""
     import numpy as np
 
     from svfdi_stream.errors import SignatureError
     from svfdi_stream.io.source import Recording, SampleBlock
 
-    rec = Recording(path, topic=topic, field=field)
+    rec = Recording(path, topic=topic, field=field, channels=names)
     if channels is not None and tuple(rec.channels) != channels:
         raise SignatureError(f"channels {', '.join(rec.channels)} differ from the first recording's "
                              f"{', '.join(channels)}", file=path, field="channels")
@@ -126,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
     period_ns = None
     nominal, sources = [], []
     for path in args.nominal:
-        rec, segs, entry = read_segments(path, topic=args.topic, field=args.field, channels=channels)
+        rec, segs, entry = read_segments(path, topic=args.topic, field=args.field, channels=channels,
+                                         names=args.names)
         if channels is None:
             channels, period_ns = tuple(rec.channels), rec.period_ns
         elif rec.period_ns and period_ns and abs(rec.period_ns - period_ns) > 1e-3 * period_ns:
@@ -143,7 +149,8 @@ def run(args: argparse.Namespace) -> int:
 
     fault_recordings = []
     for param, drift, path in labelled:
-        rec, segs, entry = read_segments(path, topic=args.topic, field=args.field, channels=channels)
+        rec, segs, entry = read_segments(path, topic=args.topic, field=args.field, channels=channels,
+                                         names=args.names)
         if not segs:
             raise DataError("no samples on the topic", file=path, topic=rec.topic)
         longest = max(segs, key=len)

@@ -97,17 +97,18 @@ def _open_source(args: argparse.Namespace, on_idle: Any) -> Any:
 
         if args.follow:
             raise ConfigError("--follow needs a file; '-' (stdin) is always read as it arrives", field="--follow")
-        return open_stream(sys.stdin.buffer, topic=args.topic, idle_timeout_s=args.idle_timeout, on_idle=on_idle)
+        return open_stream(sys.stdin.buffer, topic=args.topic, field=args.field, channels=args.channels,
+                           idle_timeout_s=args.idle_timeout, on_idle=on_idle)
     if args.follow:
         from svfdi_stream.io.live import follow
 
-        return follow(args.source, topic=args.topic, idle_timeout_s=args.idle_timeout, on_idle=on_idle,
-                      wait=True)
+        return follow(args.source, topic=args.topic, field=args.field, channels=args.channels,
+                      idle_timeout_s=args.idle_timeout, on_idle=on_idle, wait=True)
     if args.idle_timeout is not None:
         raise ConfigError("--idle-timeout applies to stdin or --follow only", field="--idle-timeout")
     from svfdi_stream.io.source import Recording
 
-    return Recording(args.source, topic=args.topic)
+    return Recording(args.source, topic=args.topic, field=args.field, channels=args.channels)
 
 
 def run(args: argparse.Namespace) -> int:

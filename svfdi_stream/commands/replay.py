@@ -8,10 +8,23 @@ import sys
 from typing import Any
 
 
+def parse_channels(text: str) -> tuple[str, ...]:
+    """``--channels q1,q2,q3`` as a tuple of names."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise argparse.ArgumentTypeError("give channel names separated by commas")
+    return names
+
+
 def add_common_monitor_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``replay`` and ``monitor``."""
     parser.add_argument("--signature", required=True, metavar="SIG.json", help="the nominal signature")
     parser.add_argument("--topic", metavar="T", help="input topic (found automatically when only one fits)")
+    parser.add_argument("--field", metavar="F",
+                        help="ROS 2 JointState: which array holds the samples (position, velocity or effort; "
+                             "default position)")
+    parser.add_argument("--channels", metavar="A,B,...", type=parse_channels,
+                        help="channel names when the recording has none (Float64MultiArray without names)")
     parser.add_argument("-o", "--output", metavar="OUT.mcap",
                         help="write σ, statistic, threshold, alarms and foxglove.Log to this MCAP")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -62,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
                               parameters=monitor.parameters, live=args.realtime,
                               feature_label=feature_label(monitor.config))
 
-    result = replay_file(args.recording, signature, topic=args.topic, output=args.output, extra_sinks=[rerun_sink],
+    result = replay_file(args.recording, signature, topic=args.topic, field=args.field, channels=args.channels,
+                         output=args.output, extra_sinks=[rerun_sink],
                          realtime=args.realtime, speed=args.speed, show_progress=True)
     if args.json:
         print(json.dumps(result.summary))

@@ -26,7 +26,7 @@ from __future__ import annotations
 import os
 import select
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import IO
 
 from svfdi_stream.errors import RecordingError
@@ -270,10 +270,11 @@ class LiveRecording:
     input : the blocking input (``ended`` says why it ended, ``bytes_read`` how far it got)
     """
 
-    def __init__(self, source: _BlockingInput, *, topic: str | None = None, field: str | None = None) -> None:
+    def __init__(self, source: _BlockingInput, *, topic: str | None = None, field: str | None = None,
+                 channels: Iterable[str] | None = None) -> None:
         self.input = source
         try:
-            self._rec = Recording.from_stream(source, topic=topic, field=field, name=source.name)
+            self._rec = Recording.from_stream(source, topic=topic, field=field, channels=channels, name=source.name)
         except RecordingError as err:
             raise self._explain(err) from None
         self.path = self._rec.path
@@ -334,6 +335,7 @@ def open_stream(
     *,
     topic: str | None = None,
     field: str | None = None,
+    channels: Iterable[str] | None = None,
     name: str = "<stdin>",
     idle_timeout_s: float | None = None,
     on_idle: Callable[[float], None] | None = None,
@@ -349,7 +351,7 @@ def open_stream(
     >>> for item in rec.blocks(): ...                                    # doctest: +SKIP
     """
     return LiveRecording(PipeInput(fileobj, name=name, idle_timeout_s=idle_timeout_s, on_idle=on_idle),
-                         topic=topic, field=field)
+                         topic=topic, field=field, channels=channels)
 
 
 def follow(
@@ -357,6 +359,7 @@ def follow(
     *,
     topic: str | None = None,
     field: str | None = None,
+    channels: Iterable[str] | None = None,
     idle_timeout_s: float | None = None,
     poll_s: float = DEFAULT_POLL_S,
     on_idle: Callable[[float], None] | None = None,
@@ -368,4 +371,4 @@ def follow(
     With ``wait``, a file that does not exist yet is waited for (a logger started at the same time).
     """
     return LiveRecording(FollowInput(path, idle_timeout_s=idle_timeout_s, poll_s=poll_s, on_idle=on_idle,
-                                     wait=wait), topic=topic, field=field)
+                                     wait=wait), topic=topic, field=field, channels=channels)
