@@ -361,7 +361,9 @@ class SubspaceFeature(_Windowed):
 
     def _window(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         Yf, Yp = _future_past(x, self.rows)
-        Z = (self._Lf @ Yf) @ (Yp.T @ self._Rp) / Yf.shape[1]  # (r + m, r)
+        # Z = Lf Yf Ypᵀ Rp / K, multiplied from the right: the thin (K × r) factor first keeps every product
+        # O(pL K r) instead of O((r + m) pL K) for Lf Yf (3x fewer flops at the default configuration)
+        Z = self._Lf @ (Yf @ (Yp.T @ self._Rp)) / Yf.shape[1]  # (r + m, r)
         r = self.rank
         Y, X = Z[:r], Z[r:]
         sy = np.linalg.svd(Y, compute_uv=False)
