@@ -31,7 +31,6 @@ import argparse
 import json
 import os
 import pickle
-import platform
 import statistics
 import sys
 import tempfile
@@ -270,18 +269,12 @@ def time_overhead(signature_path: str, files: int, repeat: int) -> dict:
 
 
 def _machine() -> dict:
-    model = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    """The shared machine description (svfdi_stream.bench.machine_info) under this report's key names."""
     import dask
 
-    return {"cpus": os.cpu_count(), "cpu_model": model, "python": platform.python_version(),
-            "dask": dask.__version__}
+    from svfdi_stream.bench import machine_info
+    info = machine_info()
+    return {**info, "cpus": info["cores"], "cpu_model": info["cpu"], "dask": dask.__version__}
 
 
 def markdown(result: dict) -> str:

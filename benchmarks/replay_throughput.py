@@ -34,7 +34,6 @@ import argparse
 import cProfile
 import json
 import os
-import platform
 import pstats
 import statistics
 import subprocess
@@ -238,18 +237,11 @@ def profile(path: str, signature, top: int = 12) -> dict:
 
 
 def _machine() -> dict:
-    model = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import numpy
+    """The shared machine description (svfdi_stream.bench.machine_info) under this report's key names."""
+    from svfdi_stream.bench import machine_info
 
-    return {"cpus": os.cpu_count(), "cpu_model": model, "python": platform.python_version(),
-            "numpy": numpy.__version__}
+    info = machine_info()
+    return {**info, "cpus": info["cores"], "cpu_model": info["cpu"]}
 
 
 def verdicts(result: dict) -> dict:
