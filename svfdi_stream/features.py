@@ -31,12 +31,14 @@ windows.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy import signal
 
+from svfdi_stream.engine import WindowSVD
 from svfdi_stream.errors import ConfigError, DataError
 
 __all__ = ["Decimator", "SubspaceReference", "SingularValueFeature", "SubspaceFeature", "anti_alias_sos",
@@ -245,6 +247,7 @@ class _Windowed:
         """
         z, idx = self._dec.update(y)
         z = (z - self._mean) / self._scale
+        self._stream(z)
         buf = np.concatenate([self._buf, z])
         bidx = np.concatenate([self._buf_idx, idx])
         start_count = self._count - self._buf.shape[0]  # decimated count of buf[0]
@@ -274,6 +277,9 @@ class _Windowed:
     def dims(self) -> tuple[int, int, int]:  # (feature, pool, sigma) dimensions
         raise NotImplementedError
 
+    def _stream(self, z: np.ndarray) -> None:
+        """See each decimated, standardised block before its windows are cut (streaming features)."""
+
     def _window(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError
 
@@ -294,7 +300,7 @@ class SingularValueFeature(_Windowed):
 
     def __init__(self, *, channels: int, rows: int, cols: int, rank: int, hop: int = 1, decimate: int = 1,
                  normalise: str = "energy", mean: np.ndarray | None = None, scale: np.ndarray | None = None,
-                 ) -> None:
+                 method: str = "fast") -> None:
         self.rows = _positive_int("rows", rows)
         self.cols = _positive_int("cols", cols)
         self.rank = _positive_int("rank", rank)
@@ -306,22 +312,37 @@ class SingularValueFeature(_Windowed):
         self.normalise = normalise
         self.span = self.rows + self.cols - 1
         p = _positive_int("channels", channels)
+        # σ_1..σ_r of every window from the streaming engine (its windows end where ours do: every hop-th
+        # decimated sample once a span has been seen, restarting at reset); "exact" rebuilds and calls LAPACK
+        self._engine = WindowSVD(channels=p, rows=self.rows, cols=self.cols, rank=self.rank, hop=hop,
+                                 method=method)
+        self._pending: deque[np.ndarray] = deque()
+        # multiplicity of each window sample in H (for ‖H‖_F² = Σ_j w_j ‖x_j‖², the energy normalisation)
+        j = np.arange(self.span)
+        self._weights = np.minimum.reduce([j + 1, np.full_like(j, self.rows), np.full_like(j, self.cols),
+                                           self.span - j]).astype(float)
         super().__init__(channels=p, decimate=decimate, hop=hop,
                          mean=np.zeros(p) if mean is None else mean, scale=np.ones(p) if scale is None else scale)
+
+    def reset(self) -> None:
+        super().reset()
+        if hasattr(self, "_engine"):
+            self._engine.reset()
+            self._pending.clear()
+
+    def _stream(self, z: np.ndarray) -> None:
+        self._pending.extend(self._engine.update(z))
 
     @property
     def dims(self) -> tuple[int, int, int]:
         return self.rank, self.rank, self.rank
 
     def _window(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        L, K = self.rows, self.cols
-        H = sliding_window_view(x, L, axis=0)[:K].transpose(0, 2, 1).reshape(K, L * self.channels).T
-        s = np.linalg.svd(H, compute_uv=False)
-        top = s[:self.rank]
-        if self.normalise == "energy":
-            f = top / max(np.sqrt(np.sum(s * s)), 1e-300)
+        top = self._pending.popleft()  # this window's σ_1..σ_r, computed by the engine in _stream
+        if self.normalise == "energy":  # Σ σ_i² = ‖H‖_F², from the samples (no full SVD)
+            f = top / max(np.sqrt(float(self._weights @ np.einsum("ij,ij->i", x, x))), 1e-300)
         elif self.normalise == "sigma1":
-            f = top / max(s[0], 1e-300)
+            f = top / max(top[0], 1e-300)
         else:
             f = top.copy()
         return f, f, f

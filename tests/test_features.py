@@ -115,13 +115,30 @@ def test_subspace_tilt_is_zero_on_the_reference_and_invariant_to_scale(data, ref
     np.testing.assert_allclose(f3, f2)
 
 
-def test_singular_values_match_numpy_reference(data):
-    f = SingularValueFeature(channels=3, rows=5, cols=40, rank=4, hop=11, normalise="raw")
+@pytest.mark.parametrize("method", ["exact", "fast"])
+def test_singular_values_match_numpy_reference(data, method):
+    """The feature's σ come from the streaming engine: LAPACK-exact on the exact path, and within the
+    engine's accuracy contract (|σ̂_i - σ_i| <= 1e-6 σ_1 on every window) on the fast one."""
+    f = SingularValueFeature(channels=3, rows=5, cols=40, rank=4, hop=11, normalise="raw", method=method)
     out = f.update(data[:200])
     ends = f.end_index
+    assert len(out) == len(ends) > 5
     for row, e in zip(out, ends, strict=True):
         H = block_hankel(data[e - 44 + 1:e + 1], rows=5, cols=40)
-        np.testing.assert_allclose(row, np.linalg.svd(H, compute_uv=False)[:4], rtol=1e-10)
+        s = np.linalg.svd(H, compute_uv=False)
+        if method == "exact":
+            np.testing.assert_allclose(row, s[:4], rtol=1e-10)
+        else:
+            assert np.abs(row - s[:4]).max() <= 1e-6 * s[0]
+
+
+def test_energy_normalisation_is_the_frobenius_norm(data):
+    """Σ σ_i² over all singular values equals ‖H‖_F², which the feature takes from the samples."""
+    f = SingularValueFeature(channels=3, rows=5, cols=40, rank=4, hop=11, normalise="energy", method="exact")
+    out = f.update(data[:200])
+    for row, e in zip(out, f.end_index, strict=True):
+        s = np.linalg.svd(block_hankel(data[e - 44 + 1:e + 1], rows=5, cols=40), compute_uv=False)
+        np.testing.assert_allclose(row, s[:4] / np.sqrt(np.sum(s * s)), rtol=1e-12)
 
 
 def test_singular_value_normalisation_removes_excitation_level(data):
