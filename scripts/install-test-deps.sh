@@ -99,6 +99,6 @@ fi
 if "$PYTHON" -c "import rerun_cli" 2>/dev/null && "$PYTHON" -m rerun_cli analytics disable >/dev/null 2>&1; then
     say "rerun analytics disabled"
 else
-    say "$PYTHON has no rerun-sdk; run 'rerun analytics disable' once it is installed (the tests also set RERUN_ANALYTICS=0)"
+    say "$PYTHON has no rerun-sdk; run 'rerun analytics disable' once it is installed"
 fi
 exit 0

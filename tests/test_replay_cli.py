@@ -4,7 +4,6 @@ that agree with it, recordings written by other tools, and bad input that keeps 
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -205,9 +204,8 @@ def test_a_signature_of_a_newer_version_is_refused(tmp_path, capsys):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_realtime_replay_finishes_its_output(tmp_path, sig):
     out = tmp_path / "out.mcap"
-    env = {**os.environ, "RERUN_ANALYTICS": "0"}
     proc = subprocess.Popen([sys.executable, "-m", "svfdi_stream", "replay", str(K2), "--signature", str(SIG),
-                             "--realtime", "--speed", "40", "--json", "-o", str(out)], cwd=ROOT, env=env,
+                             "--realtime", "--speed", "40", "--json", "-o", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while not out.exists() and time.monotonic() < deadline:  # the output opens once the replay runs
