@@ -394,16 +394,16 @@ def main(argv: list[str] | None = None) -> int:
             a - b for a, b in zip(times["1"], times["sequential"], strict=True)) / args.files,
         "identical_to_sequential": checks,
     }
-    print(markdown(result))
+    text = markdown(result)
+    print(text)
     if not all(c["identical"] for c in checks.values()):
         print("fleet results differ from sequential replay: " + "; ".join(
             m for c in checks.values() for m in c["mismatches"]), file=sys.stderr)
         return 1
     if not args.quick:
-        out = Path(args.output)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
-        out.with_suffix(".md").write_text(markdown(result))
+        from svfdi_stream.bench import write_results  # not at the top: numpy must load after BLAS is pinned
+
+        write_results(args.output, result, text, indent=2)
     return 0
 
 

@@ -10,7 +10,6 @@ Usage: ``python benchmarks/latency.py [--quick] [--workload W1 ...] [--out-dir D
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -81,10 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         ),
     )
     report["command"] = command
-    out = Path(args.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "latency.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
-    (out / "latency.md").write_text(markdown(report, command), encoding="utf-8")
+    bench.write_results(Path(args.out_dir) / "latency", report, markdown(report, command))
     print(bench.format_table(report))
     return 0
 

@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from svfdi_stream.bench import write_results
+
 CHANNELS = ["y0", "y1", "y2"]
 RATE_HZ = 100.0
 PERIOD_NS = 10_000_000
@@ -245,9 +247,9 @@ def main(argv: list[str] | None = None) -> int:
         "runs_without_alarm": sum(not r["alarms"] for r in results),
         "runs": results,
     }
-    out.write_text(json.dumps(doc, indent=1) + "\n")
-    out.with_suffix(".md").write_text(markdown(doc))
-    print(markdown(doc))
+    text = markdown(doc)
+    write_results(out, doc, text)
+    print(text)
     return 0
 
 

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import json
 import os
 import pstats
 import statistics
@@ -381,12 +380,12 @@ def main(argv: list[str] | None = None) -> int:
         "windows": windows,
     }
     result["verdicts"] = verdicts(result)
-    print(markdown(result))
+    text = markdown(result)
+    print(text)
     if not args.quick:
-        out = Path(args.output)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
-        out.with_suffix(".md").write_text(markdown(result))
+        from svfdi_stream.bench import write_results  # not at the top: numpy must load after BLAS is pinned
+
+        write_results(args.output, result, text, indent=2)
     return 0
 
 

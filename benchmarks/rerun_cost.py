@@ -26,7 +26,6 @@ their text logs and the isolation bars are part of the cost), the signature is t
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -199,10 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     text = markdown(result)
     print(text)
     if not args.quick or args.output:
-        out = Path(args.output) if args.output else RESULTS
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "rerun_cost.json").write_text(json.dumps(result, indent=2) + "\n")
-        (out / "rerun_cost.md").write_text(text)
+        from svfdi_stream.bench import write_results  # not at the top: numpy must load after BLAS is pinned
+
+        write_results(Path(args.output or RESULTS) / "rerun_cost", result, text, indent=2)
     return 0 if result["identical"] else 1
 
 

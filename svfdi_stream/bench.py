@@ -25,6 +25,7 @@ too) with random mode shapes over the p channels, under white-noise forcing, plu
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import resource
@@ -35,7 +36,7 @@ import numpy as np
 
 from svfdi_stream.errors import ConfigError
 
-__all__ = ["WORKLOADS", "Run", "machine_info", "run_suite", "workload_signal"]
+__all__ = ["WORKLOADS", "Run", "machine_info", "run_suite", "workload_signal", "write_results"]
 
 #: name -> (channels p, block rows L, columns K, rank r)
 WORKLOADS: dict[str, tuple[int, int, int, int]] = {
@@ -241,6 +242,16 @@ def plan(*, quick: bool, workloads: list[str] | None = None) -> list[Run]:
             for procs in (1, 2):
                 runs.append(Run(name, hop, procs, nl, nb, nc, ns))
     return runs
+
+
+def write_results(stem: str | os.PathLike, result: dict, text: str, *, indent: int = 1) -> None:
+    """Write a benchmark's committed results: ``stem.json`` (the numbers) and ``stem.md`` (the report)."""
+    from pathlib import Path
+
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    stem.with_suffix(".json").write_text(json.dumps(result, indent=indent) + "\n", encoding="utf-8")
+    stem.with_suffix(".md").write_text(text, encoding="utf-8")
 
 
 def machine_info() -> dict:
