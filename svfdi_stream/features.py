@@ -326,9 +326,8 @@ class SingularValueFeature(_Windowed):
 
     def reset(self) -> None:
         super().reset()
-        if hasattr(self, "_engine"):
-            self._engine.reset()
-            self._pending.clear()
+        self._engine.reset()  # set before the base constructor's first reset
+        self._pending.clear()
 
     def _stream(self, z: np.ndarray) -> None:
         self._pending.extend(self._engine.update(z))
