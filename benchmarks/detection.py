@@ -109,8 +109,8 @@ def _simulate(plant_name: str, *, duration_s: float, excitation: str, snr_db: fl
     """Ambient runs start stationary; impulse runs are simulated with a warm-up that is then dropped."""
     from dataclasses import replace
 
-    from svfdi_stream.plants import get_plant
-    from svfdi_stream.simulate import simulate
+    from svfdi_stream.models.plants import get_plant
+    from svfdi_stream.models.simulate import simulate
 
     plant = get_plant(plant_name)
     warm = _warmup_s(plant) if excitation == "impulse" else 0.0
@@ -127,9 +127,9 @@ def _simulate(plant_name: str, *, duration_s: float, excitation: str, snr_db: fl
 
 def learn_cell(task: dict) -> dict:
     """Learn one cell's signature; returns its path and a summary."""
-    from svfdi_stream.autoconfig import auto_configure
-    from svfdi_stream.plants import get_plant
-    from svfdi_stream.signature import Signature
+    from svfdi_stream.detect.autoconfig import auto_configure
+    from svfdi_stream.models.plants import get_plant
+    from svfdi_stream.detect.signature import Signature
 
     plant = get_plant(task["plant"])
     nom = _simulate(task["plant"], duration_s=task["nominal_s"], excitation=task["excitation"],
@@ -160,7 +160,7 @@ def learn_cell(task: dict) -> dict:
 
 
 def _score(sig, sim, onset_s: float | None) -> dict[str, Any]:
-    from svfdi_stream.monitor import Monitor
+    from svfdi_stream.detect.monitor import Monitor
 
     mon = Monitor(sig)
     up = mon.update(sim.y, sim.t_ns)
@@ -183,8 +183,8 @@ def _score(sig, sim, onset_s: float | None) -> dict[str, Any]:
 
 def fault_runs(task: dict) -> list[dict]:
     """Every run of one (cell, parameter): drifts × shapes."""
-    from svfdi_stream.signature import Signature
-    from svfdi_stream.simulate import Fault
+    from svfdi_stream.detect.signature import Signature
+    from svfdi_stream.models.simulate import Fault
 
     sig = Signature.load(task["path"])
     out = []
@@ -203,7 +203,7 @@ def fault_runs(task: dict) -> list[dict]:
 
 
 def nominal_runs(task: dict) -> dict:
-    from svfdi_stream.signature import Signature
+    from svfdi_stream.detect.signature import Signature
 
     sig = Signature.load(task["path"])
     alarms, hours = 0, 0.0
@@ -221,9 +221,9 @@ def nominal_runs(task: dict) -> dict:
 
 def target_runs(task: dict) -> dict:
     """chain4 40 dB ambient: labelled springs, unlabelled omnibus, excitation change, cost per window."""
-    from svfdi_stream.monitor import Monitor
-    from svfdi_stream.signature import Signature
-    from svfdi_stream.simulate import Fault
+    from svfdi_stream.detect.monitor import Monitor
+    from svfdi_stream.detect.signature import Signature
+    from svfdi_stream.models.simulate import Fault
 
     kind = task["kind"]
     nom = _simulate("chain4", duration_s=task["nominal_s"], excitation="ambient", snr_db=40.0, seed=NOMINAL_SEED)
@@ -292,7 +292,7 @@ def target_runs(task: dict) -> dict:
 # ---------------------------------------------------------------------------------------------- driver
 
 def _plan(quick: bool, tmp: Path) -> tuple[list[dict], dict]:
-    from svfdi_stream.plants import get_plant
+    from svfdi_stream.models.plants import get_plant
 
     if quick:
         plants, excs, snrs, drifts, shapes = ("chain4",), ("ambient",), (40.0,), (0.05, 0.20), ("abrupt",)

@@ -53,9 +53,9 @@ def make_recordings(folder: Path, *, files: int, duration_s: float, nominal_s: f
     """``files`` chain4 recordings (every other one with a 5 % drop of k2 half-way) and a signature learned
     at the default configuration on a separate nominal run."""
     from svfdi_stream.io.writer import write_recording
-    from svfdi_stream.plants import get_plant
-    from svfdi_stream.signature import Signature
-    from svfdi_stream.simulate import Fault, simulate
+    from svfdi_stream.models.plants import get_plant
+    from svfdi_stream.detect.signature import Signature
+    from svfdi_stream.models.simulate import Fault, simulate
 
     plant = get_plant("chain4")
     sim = simulate(plant, duration_s=nominal_s, seed=1000)
@@ -120,7 +120,7 @@ _POOL_SIGNATURE: dict = {}
 def _pool_replay(job: tuple[str, str, str]) -> float:
     """In a plain worker process: replay one recording with its output; the CPU seconds it took."""
     from svfdi_stream.replay import replay_file
-    from svfdi_stream.signature import Signature
+    from svfdi_stream.detect.signature import Signature
 
     path, signature_path, output = job
     c0 = _cpu_s()
@@ -163,7 +163,7 @@ def measure(paths: list[str], signature_path: str, folder: Path, repeat: int) ->
     import multiprocessing
 
     from svfdi_stream import fleet
-    from svfdi_stream.signature import Signature
+    from svfdi_stream.detect.signature import Signature
 
     signature = Signature.load(signature_path)
     outs = {}
@@ -247,7 +247,7 @@ def time_overhead(signature_path: str, files: int, repeat: int) -> dict:
     cluster, registering the worker plugin, the signature task) from runs of 1 task, and the cost per
     task from the difference to runs of ``files`` tasks."""
     from svfdi_stream import fleet
-    from svfdi_stream.signature import Signature
+    from svfdi_stream.detect.signature import Signature
 
     signature = Signature.load(signature_path)
     paths = [f"unit{i:04d}.mcap" for i in range(files)]
@@ -269,10 +269,10 @@ def time_overhead(signature_path: str, files: int, repeat: int) -> dict:
 
 
 def _machine() -> dict:
-    """The shared machine description (svfdi_stream.bench.machine_info) under this report's key names."""
+    """The shared machine description (svfdi_stream.engine.bench.machine_info) under this report's key names."""
     import dask
 
-    from svfdi_stream.bench import machine_info
+    from svfdi_stream.engine.bench import machine_info
     info = machine_info()
     return {**info, "cpus": info["cores"], "cpu_model": info["cpu"], "dask": dask.__version__}
 
@@ -401,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
             m for c in checks.values() for m in c["mismatches"]), file=sys.stderr)
         return 1
     if not args.quick:
-        from svfdi_stream.bench import write_results  # not at the top: numpy must load after BLAS is pinned
+        from svfdi_stream.engine.bench import write_results  # not at the top: numpy must load after BLAS is pinned
 
         write_results(args.output, result, text, indent=2)
     return 0

@@ -1,6 +1,6 @@
 """Per-window latency suite of the streaming engine; writes ``benchmarks/results/latency.json`` and ``.md``.
 
-The same measurement as ``svfdi bench`` (see :mod:`svfdi_stream.bench`): workloads W1-W3 at hop 1 and 16,
+The same measurement as ``svfdi bench`` (see :mod:`svfdi_stream.engine.bench`): workloads W1-W3 at hop 1 and 16,
 one process and two independent streams on two processes, against the exact baseline (rebuild + LAPACK)
 and ``scipy.sparse.linalg.svds`` measured in the same run.
 
@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from svfdi_stream import bench
+from svfdi_stream.engine import bench
 
 TARGETS = {"W1": 14.0, "W2": 120.0, "W3": 150.0}  # wanted speedup at hop 1; 2 streams: >= 1.8x throughput
 

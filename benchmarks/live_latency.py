@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from svfdi_stream.bench import write_results
+from svfdi_stream.engine.bench import write_results
 
 CHANNELS = ["y0", "y1", "y2"]
 RATE_HZ = 100.0
@@ -56,8 +56,8 @@ def ar1(n: int, seed: int) -> np.ndarray:
 
 
 def learn_signature(path: Path) -> None:
-    from svfdi_stream.autoconfig import Config
-    from svfdi_stream.signature import Signature
+    from svfdi_stream.detect.autoconfig import Config
+    from svfdi_stream.detect.signature import Signature
 
     cfg = Config(feature="sv", rate_hz=RATE_HZ, decimate=1, rows=4, cols=40, rank=3, hop=HOP, normalise="raw")
     Signature.learn(ar1(30000, seed=1), rate_hz=RATE_HZ, channels=CHANNELS, config=cfg).save(path)

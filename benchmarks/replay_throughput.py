@@ -51,9 +51,9 @@ RUNS = ("decode", "replay", "replay_output", "monitor")
 
 def make_inputs(folder: Path, *, duration_s: float, nominal_s: float, encodings) -> tuple[dict[str, str], str]:
     from svfdi_stream.io.writer import write_recording
-    from svfdi_stream.plants import get_plant
-    from svfdi_stream.signature import Signature
-    from svfdi_stream.simulate import Fault, simulate
+    from svfdi_stream.models.plants import get_plant
+    from svfdi_stream.detect.signature import Signature
+    from svfdi_stream.models.simulate import Fault, simulate
 
     plant = get_plant("chain4")
     nominal = simulate(plant, duration_s=nominal_s, seed=1000)
@@ -85,7 +85,7 @@ def held_blocks(path: str) -> list:
 
 
 def monitor_only(signature, blocks: list) -> int:
-    from svfdi_stream.monitor import Monitor
+    from svfdi_stream.detect.monitor import Monitor
 
     monitor = Monitor(signature)
     for b in blocks:
@@ -98,7 +98,7 @@ def monitor_split(signature, blocks: list, rounds: int) -> dict:
     """CPU seconds of the monitor's stages over the held blocks, side by side in rotated rounds: the
     decimation filter alone, the feature (decimation + windows), and the whole monitor (feature + tests,
     alarm state, isolation)."""
-    from svfdi_stream.features import Decimator
+    from svfdi_stream.detect.features import Decimator
 
     def decimation():
         d = Decimator(channels=len(signature.channels), factor=signature.config.decimate)
@@ -195,7 +195,7 @@ def cli_runs(path: str, signature_path: str, runs: int) -> dict:
             subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
             out[name].append(time.perf_counter() - t0)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "import svfdi_stream.replay, svfdi_stream.monitor, svfdi_stream.signature"],
+    subprocess.run([sys.executable, "-c", "import svfdi_stream.replay, svfdi_stream.detect.monitor, svfdi_stream.detect.signature"],
                    check=True)
     imports = time.perf_counter() - t0
     return {"wall_s": out, "median_wall_s": {k: statistics.median(v) for k, v in out.items()},
@@ -236,8 +236,8 @@ def profile(path: str, signature, top: int = 12) -> dict:
 
 
 def _machine() -> dict:
-    """The shared machine description (svfdi_stream.bench.machine_info) under this report's key names."""
-    from svfdi_stream.bench import machine_info
+    """The shared machine description (svfdi_stream.engine.bench.machine_info) under this report's key names."""
+    from svfdi_stream.engine.bench import machine_info
 
     info = machine_info()
     return {**info, "cpus": info["cores"], "cpu_model": info["cpu"]}
@@ -345,7 +345,7 @@ def main(argv: list[str] | None = None) -> int:
     encodings = [e for e in args.encodings.split(",") if e]
     command = "python benchmarks/replay_throughput.py" + (" --quick" if args.quick else "") + (
         " --profile" if args.profile else "")
-    from svfdi_stream.signature import Signature
+    from svfdi_stream.detect.signature import Signature
 
     with tempfile.TemporaryDirectory(prefix="replay-bench-") as tmp:
         folder = Path(tmp)
@@ -383,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     text = markdown(result)
     print(text)
     if not args.quick:
-        from svfdi_stream.bench import write_results  # not at the top: numpy must load after BLAS is pinned
+        from svfdi_stream.engine.bench import write_results  # not at the top: numpy must load after BLAS is pinned
 
         write_results(args.output, result, text, indent=2)
     return 0

@@ -46,8 +46,8 @@ def make_recording(folder: Path, *, duration_s: float, seed: int = 7) -> Path:
     """chain4, ambient, 100 Hz, k2 -5 % at half-time: ``svfdi simulate --plant chain4 --duration D
     --fault k2:-5%@{D/2}s --seed 7 -o rec.mcap``."""
     from svfdi_stream.io.writer import write_recording
-    from svfdi_stream.plants import get_plant
-    from svfdi_stream.simulate import Fault, simulate
+    from svfdi_stream.models.plants import get_plant
+    from svfdi_stream.models.simulate import Fault, simulate
 
     sim = simulate(get_plant("chain4"), duration_s=duration_s, seed=seed, fault=Fault("k2", -0.05, duration_s / 2))
     path = folder / "chain4-k2.mcap"
@@ -56,9 +56,9 @@ def make_recording(folder: Path, *, duration_s: float, seed: int = 7) -> Path:
 
 
 def load_signature(folder: Path):
-    from svfdi_stream.plants import get_plant
-    from svfdi_stream.signature import Signature
-    from svfdi_stream.simulate import simulate
+    from svfdi_stream.models.plants import get_plant
+    from svfdi_stream.detect.signature import Signature
+    from svfdi_stream.models.simulate import simulate
 
     if SIGNATURE.is_file():
         return Signature.load(SIGNATURE), str(SIGNATURE.relative_to(ROOT))
@@ -71,7 +71,7 @@ def load_signature(folder: Path):
 
 def _rerun_factory(path: Path, **sink_options):
     """What ``svfdi replay --rerun-save PATH`` passes to ``replay_file`` (or a RerunSink with options)."""
-    from svfdi_stream.rerun_sink import RerunSink, sink_from_args
+    from svfdi_stream.sinks.rerun import RerunSink, sink_from_args
 
     def factory(monitor, recording):
         if sink_options:
@@ -198,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     text = markdown(result)
     print(text)
     if not args.quick or args.output:
-        from svfdi_stream.bench import write_results  # not at the top: numpy must load after BLAS is pinned
+        from svfdi_stream.engine.bench import write_results  # not at the top: numpy must load after BLAS is pinned
 
         write_results(Path(args.output or RESULTS) / "rerun_cost", result, text, indent=2)
     return 0 if result["identical"] else 1

@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from svfdi_stream.bench import WORKLOADS, workload_signal
-from svfdi_stream.engine import WindowSVD
+from svfdi_stream.engine.bench import WORKLOADS, workload_signal
+from svfdi_stream.engine.window_svd import WindowSVD
 
 TOL = 1e-6
 

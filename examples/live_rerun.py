@@ -2,7 +2,7 @@
 
 The chain4 plant (four masses, ambient excitation) is simulated, its first 20 minutes learn the nominal
 signature, and a fresh run in which spring k2 loses 5 % is then fed, a tenth of a second at a time and
-paced by the wall clock, through :class:`svfdi_stream.monitor.Monitor` into a live Rerun viewer: the
+paced by the wall clock, through :class:`svfdi_stream.detect.monitor.Monitor` into a live Rerun viewer: the
 σ (here: principal-angle tangent) trends, the detection statistic against its threshold, the alarm and
 its isolation ranking appear as they happen.
 
@@ -21,11 +21,11 @@ import argparse
 import sys
 import time
 
-from svfdi_stream.monitor import Monitor
-from svfdi_stream.plants import get_plant
-from svfdi_stream.rerun_sink import RerunSink, add_rerun_arguments, feature_label, sink_from_args
-from svfdi_stream.signature import Signature
-from svfdi_stream.simulate import parse_fault, simulate
+from svfdi_stream.detect.monitor import Monitor
+from svfdi_stream.models.plants import get_plant
+from svfdi_stream.sinks.rerun import RerunSink, add_rerun_arguments, feature_label, sink_from_args
+from svfdi_stream.detect.signature import Signature
+from svfdi_stream.models.simulate import parse_fault, simulate
 
 BLOCK_S = 0.1  # what a data-acquisition loop would hand over at a time
 

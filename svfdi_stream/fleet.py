@@ -176,7 +176,7 @@ def _signature_task(signature: Any) -> Any:
 
 def _load_signature(signature: Any) -> Any:
     if isinstance(signature, str | os.PathLike):
-        from svfdi_stream.signature import Signature
+        from svfdi_stream.detect.signature import Signature
 
         return Signature.load(signature)
     return signature

@@ -1,7 +1,7 @@
 """Replay: a recording through the monitor into sinks, with nothing lost on errors or interruption.
 
 ``replay_file`` is the one code path behind ``svfdi replay``, ``svfdi replay-many`` (each worker) and the
-offline half of ``svfdi monitor``: source blocks go to :class:`~svfdi_stream.monitor.Monitor`, its
+offline half of ``svfdi monitor``: source blocks go to :class:`~svfdi_stream.detect.monitor.Monitor`, its
 windows and events to every sink, and the summary (the ``replay --json`` object) comes back. Sinks are
 closed on every exit path, so output files are always finished; damage in the recording after readable
 data is reported after everything readable has been replayed and written.
@@ -199,8 +199,8 @@ def replay_file(
         when the recording was damaged after readable data, which was then replayed in full.
     """
     from svfdi_stream.io.source import Recording
-    from svfdi_stream.monitor import Monitor
-    from svfdi_stream.signature import Signature
+    from svfdi_stream.detect.monitor import Monitor
+    from svfdi_stream.detect.signature import Signature
 
     if not isinstance(signature, Signature):
         signature = Signature.load(signature)

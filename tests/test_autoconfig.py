@@ -10,12 +10,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from svfdi_stream.autoconfig import Config, auto_configure
+from svfdi_stream.detect.autoconfig import Config, auto_configure
 from svfdi_stream.errors import ConfigError, DataError
-from svfdi_stream.monitor import Monitor
-from svfdi_stream.plants import get_plant
-from svfdi_stream.signature import Signature
-from svfdi_stream.simulate import simulate
+from svfdi_stream.detect.monitor import Monitor
+from svfdi_stream.models.plants import get_plant
+from svfdi_stream.detect.signature import Signature
+from svfdi_stream.models.simulate import simulate
 
 # temperatures (K), pressures (Pa), flows (m³/s), levels (m), a valve position (%), a concentration (mol/l)
 SCALES = np.array([1e-3, 2e-3, 0.5, 1.0, 3.0, 2e2, 1e3, 1e5])

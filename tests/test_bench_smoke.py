@@ -2,7 +2,7 @@
 
 import json
 
-from svfdi_stream.bench import KEYS, WORKLOADS
+from svfdi_stream.engine.bench import KEYS, WORKLOADS
 from svfdi_stream.cli import main
 
 

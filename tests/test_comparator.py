@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from svfdi_stream.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus, Thresholded
+from svfdi_stream.detect.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus, Thresholded
 from svfdi_stream.errors import ConfigError
 
 

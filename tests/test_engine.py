@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from svfdi_stream.engine import WindowSVD
+from svfdi_stream.engine.window_svd import WindowSVD
 from svfdi_stream.errors import ConfigError, DataError
-from svfdi_stream.hankel import block_hankel, hankel_singular_values
+from svfdi_stream.engine.hankel import block_hankel, hankel_singular_values
 
 TOL = 1e-6
 
@@ -197,7 +197,7 @@ def test_validation():
 @pytest.mark.parametrize("hop", [1, 3, 16])
 def test_benchmark_shaped_stream_within_contract(hop):
     # the W1 shape on the benchmark's signal: exercises the sketched (small hop) and full expansion steps
-    from svfdi_stream.bench import workload_signal
+    from svfdi_stream.engine.bench import workload_signal
 
     p, L, K, r = 3, 10, 100, 6
     y = workload_signal(1200, p, r, seed=3)

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from svfdi_stream import era
+from svfdi_stream.models import era
 from svfdi_stream.errors import ConfigError, DataError
-from svfdi_stream.plants import get_plant
-from svfdi_stream.simulate import markov_parameters, simulate
+from svfdi_stream.models.plants import get_plant
+from svfdi_stream.models.simulate import markov_parameters, simulate
 
 
 def _random_system(rng, n=6, p=2, m=2):
@@ -150,7 +150,7 @@ def test_bad_input():
 
 def _two_modes():
     """Two masses in a chain with modes 4x apart (0.25 and 1.0 Hz), both damped at ζ = 0.2 %."""
-    from svfdi_stream.plants import GROUND, Element, Plant, Sensor
+    from svfdi_stream.models.plants import GROUND, Element, Plant, Sensor
 
     elements = (Element("spring", "k1", GROUND, 0), Element("damper", "d1", GROUND, 0),
                 Element("spring", "k2", 0, 1), Element("damper", "d2", 0, 1))

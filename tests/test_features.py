@@ -8,14 +8,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from svfdi_stream.errors import ConfigError, DataError
-from svfdi_stream.features import (
+from svfdi_stream.detect.features import (
     Decimator,
     SingularValueFeature,
     SubspaceFeature,
     correlation_hankel,
     fit_subspace_reference,
 )
-from svfdi_stream.hankel import block_hankel
+from svfdi_stream.engine.hankel import block_hankel
 
 
 def _ar2(n: int, p: int, seed: int) -> np.ndarray:

@@ -203,10 +203,10 @@ def test_signature_recomputed_when_every_worker_dies(client, scheduler, tmp_path
 
 def test_real_replays_equal_sequential_replay(scheduler, tmp_path):
     from svfdi_stream.io.writer import write_recording
-    from svfdi_stream.plants import get_plant
+    from svfdi_stream.models.plants import get_plant
     from svfdi_stream.replay import replay_file
-    from svfdi_stream.signature import Signature
-    from svfdi_stream.simulate import Fault, simulate
+    from svfdi_stream.detect.signature import Signature
+    from svfdi_stream.models.simulate import Fault, simulate
 
     plant = get_plant("chain4")
     nominal = simulate(plant, duration_s=300, seed=100)

@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from svfdi_stream.foxglove_sink import LOG_TOPIC, WINDOWS_TOPIC, FoxgloveServerError, FoxgloveSink
+from svfdi_stream.sinks.foxglove import LOG_TOPIC, WINDOWS_TOPIC, FoxgloveServerError, FoxgloveSink
 from svfdi_stream.results import AlarmEvent, Hypothesis, StreamEvent, WindowBatch
 
 websockets_sync = pytest.importorskip("websockets.sync.client")

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from svfdi_stream.errors import ConfigError, DataError
-from svfdi_stream.hankel import block_hankel, hankel_singular_values
+from svfdi_stream.engine.hankel import block_hankel, hankel_singular_values
 
 
 @settings(max_examples=60, deadline=None)

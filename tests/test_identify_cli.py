@@ -9,8 +9,8 @@ import pytest
 
 from svfdi_stream.cli import main
 from svfdi_stream.io.writer import write_recording
-from svfdi_stream.plants import get_plant
-from svfdi_stream.simulate import simulate
+from svfdi_stream.models.plants import get_plant
+from svfdi_stream.models.simulate import simulate
 
 
 @pytest.fixture(scope="module")

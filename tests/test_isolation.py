@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from svfdi_stream.errors import ConfigError
-from svfdi_stream.features import SingularValueFeature
-from svfdi_stream.isolation import (
+from svfdi_stream.detect.features import SingularValueFeature
+from svfdi_stream.detect.isolation import (
     Directions,
     detectability,
     extract,
@@ -16,7 +16,7 @@ from svfdi_stream.isolation import (
     model_directions,
     rank_parameters,
 )
-from svfdi_stream.plants import get_plant
+from svfdi_stream.models.plants import get_plant
 
 
 def _dirs(J: np.ndarray, names=None) -> Directions:

@@ -13,7 +13,7 @@ import pytest
 from svfdi_stream.cli import main
 from svfdi_stream.commands.learn import parse_fault_recording
 from svfdi_stream.errors import ConfigError
-from svfdi_stream.signature import Signature
+from svfdi_stream.detect.signature import Signature
 
 
 @pytest.fixture(scope="module")

@@ -8,10 +8,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from svfdi_stream.monitor import Monitor
-from svfdi_stream.plants import get_plant
-from svfdi_stream.signature import Signature
-from svfdi_stream.simulate import Fault, simulate
+from svfdi_stream.detect.monitor import Monitor
+from svfdi_stream.models.plants import get_plant
+from svfdi_stream.detect.signature import Signature
+from svfdi_stream.models.simulate import Fault, simulate
 
 PLANT = get_plant("chain4")
 

@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from svfdi_stream import paper
+from svfdi_stream.models import paper
 from svfdi_stream.cli import main
-from svfdi_stream.plants import get_plant
+from svfdi_stream.models.plants import get_plant
 
-# Typed from the paper (Tables 2, 3 and 4), independently of svfdi_stream.paper's own copy.
+# Typed from the paper (Tables 2, 3 and 4), independently of svfdi_stream.models.paper's own copy.
 PRINTED_T2 = {"paper-uncoupled": 249.2320, "paper-coupled": 454.7896}
 PRINTED_T3 = {
     "paper-uncoupled": [(-0.0300, 3.9999), (-0.0300, -3.9999), (-0.0100, 2.4495), (-0.0100, -2.4495),

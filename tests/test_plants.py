@@ -7,7 +7,7 @@ import pytest
 
 from svfdi_stream.cli import main
 from svfdi_stream.errors import PlantError
-from svfdi_stream.plants import get_plant, load_plant_file, observability_matrix
+from svfdi_stream.models.plants import get_plant, load_plant_file, observability_matrix
 
 # Table 3 of the paper (upper-half-plane eigenvalues) and Table 2 (cond of O = [C; CA; ...; CA^5]).
 TABLE3 = {

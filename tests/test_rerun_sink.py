@@ -20,7 +20,7 @@ rr = pytest.importorskip("rerun")
 rc = pytest.importorskip("rerun.chunk")
 
 from svfdi_stream.errors import ConfigError, DataError, SvfdiError  # noqa: E402
-from svfdi_stream.rerun_sink import (  # noqa: E402
+from svfdi_stream.sinks.rerun import (  # noqa: E402
     DEFAULT_RAW_RATE_HZ,
     ENTITY_ALARM,
     ENTITY_ALARM_LOG,
@@ -540,7 +540,7 @@ def test_live_example_streams_the_simulator_into_rerun(tmp_path, capsys):
 
 
 def test_bar_chart_column_matches_the_sdk_layout():
-    from svfdi_stream.rerun_sink import _bar_chart_column
+    from svfdi_stream.sinks.rerun import _bar_chart_column
 
     scores = np.random.default_rng(3).random((5, 4))
     column = _bar_chart_column(rr, scores)  # raises if the SDK's layout moved (the sink then logs row by row)

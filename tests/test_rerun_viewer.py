@@ -28,7 +28,7 @@ import pytest
 
 pytest.importorskip("rerun")
 
-from svfdi_stream.rerun_sink import RerunSink, feature_label, rerun_executable  # noqa: E402
+from svfdi_stream.sinks.rerun import RerunSink, feature_label, rerun_executable  # noqa: E402
 
 pytestmark = pytest.mark.browser
 

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from svfdi_stream.errors import ConfigError, DataError
-from svfdi_stream.ring import RingBuffer
+from svfdi_stream.engine.ring import RingBuffer
 
 
 @settings(max_examples=150, deadline=None)

@@ -12,9 +12,9 @@ import pytest
 from scipy import stats
 
 from svfdi_stream.errors import DataError, SignatureError
-from svfdi_stream.plants import get_plant
-from svfdi_stream.signature import FORMAT, VERSION, Signature, calibrate_threshold, shrunk_covariance
-from svfdi_stream.simulate import simulate
+from svfdi_stream.models.plants import get_plant
+from svfdi_stream.detect.signature import FORMAT, VERSION, Signature, calibrate_threshold, shrunk_covariance
+from svfdi_stream.models.simulate import simulate
 
 PLANT = get_plant("chain4")
 

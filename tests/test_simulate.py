@@ -8,8 +8,8 @@ from scipy.linalg import expm, solve_discrete_lyapunov
 from scipy.signal import cont2discrete
 
 from svfdi_stream.errors import ConfigError
-from svfdi_stream.plants import get_plant
-from svfdi_stream.simulate import Fault, discretize, markov_parameters, parse_fault, simulate
+from svfdi_stream.models.plants import get_plant
+from svfdi_stream.models.simulate import Fault, discretize, markov_parameters, parse_fault, simulate
 
 
 def test_zoh_matches_scipy():

@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from svfdi_stream import bench
+    from svfdi_stream.engine import bench
     from svfdi_stream.errors import ConfigError
 
     out_path = None

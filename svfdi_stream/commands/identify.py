@@ -1,10 +1,10 @@
 """``svfdi identify``: modes of a recording by ERA (NExT correlations for ambient data).
 
-Reads one topic of a recording, runs :func:`svfdi_stream.era.identify` on its samples and prints the
+Reads one topic of a recording, runs :func:`svfdi_stream.models.era.identify` on its samples and prints the
 natural frequencies (Hz), damping ratios with their statistical uncertainty and the modal quality
 indicators (MPC, EMAC = the input- and output-side modal amplitude coherences together, MAC). With
 ``--json``: ``{"recording", "topic", "samples", "modes": [{"frequency_hz", "damping_ratio", "shape",
-"mac", ...}], ...}`` sorted by frequency (the fields of :meth:`~svfdi_stream.era.ModalResult.to_json`).
+"mac", ...}], ...}`` sorted by frequency (the fields of :meth:`~svfdi_stream.models.era.ModalResult.to_json`).
 
 When the stream has gaps, the longest gap-free stretch is identified (correlations and impulse responses
 need evenly spaced samples) and the output says so.
@@ -71,7 +71,7 @@ def format_modes(doc: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from svfdi_stream import era
+    from svfdi_stream.models import era
     from svfdi_stream.errors import ConfigError, DataError
     from svfdi_stream.io.source import Recording
 

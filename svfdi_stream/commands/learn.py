@@ -114,7 +114,7 @@ def read_segments(path: str, *, topic: str | None, field: str | None,
 
 def run(args: argparse.Namespace) -> int:
     from svfdi_stream.errors import ConfigError, DataError, SignatureError
-    from svfdi_stream.signature import DEFAULT_FALSE_ALARMS_PER_HOUR, Signature
+    from svfdi_stream.detect.signature import DEFAULT_FALSE_ALARMS_PER_HOUR, Signature
 
     for name in ("decimate", "rows", "cols", "rank", "hop"):
         v = getattr(args, name)
@@ -159,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
 
     model, model_options = None, {}
     if args.model:
-        from svfdi_stream.plants import get_plant
+        from svfdi_stream.models.plants import get_plant
 
         model = get_plant(args.model)
         if tuple(model.channels) != channels:

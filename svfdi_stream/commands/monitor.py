@@ -28,7 +28,7 @@ from svfdi_stream.commands.replay import add_common_monitor_arguments, add_rerun
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from svfdi_stream.foxglove_sink import add_foxglove_arguments
+    from svfdi_stream.sinks.foxglove import add_foxglove_arguments
 
     parser.add_argument("source", metavar="SOURCE",
                         help="'-' for an MCAP stream on stdin, or a recording (with --follow: one still being "
@@ -115,9 +115,9 @@ def run(args: argparse.Namespace) -> int:
     from svfdi_stream import replay as rp
     from svfdi_stream.errors import ConfigError, SvfdiError
     from svfdi_stream.io.live import LiveSourceError
-    from svfdi_stream.monitor import Monitor
+    from svfdi_stream.detect.monitor import Monitor
     from svfdi_stream.results import StreamEvent
-    from svfdi_stream.signature import Signature
+    from svfdi_stream.detect.signature import Signature
 
     if args.json and args.json_lines:
         raise ConfigError("choose one of --json and --json-lines", field="--json-lines")
@@ -218,10 +218,10 @@ def _tracked(blocks: Any, last: list[int]) -> Any:
 
 def _make_sinks(args: argparse.Namespace, signature: Any, monitor: Any, recording: Any) -> list[Any]:
     """The sinks the options ask for; the list is filled as they open so that all opened get closed."""
-    from svfdi_stream import foxglove_sink
+    from svfdi_stream.sinks import foxglove as foxglove_sink
     from svfdi_stream.replay import close_sinks, output_metadata
-    from svfdi_stream.rerun_sink import feature_label
-    from svfdi_stream.rerun_sink import sink_from_args as rerun_sink_from_args
+    from svfdi_stream.sinks.rerun import feature_label
+    from svfdi_stream.sinks.rerun import sink_from_args as rerun_sink_from_args
 
     sinks: list[Any] = []
     try:

@@ -1,7 +1,7 @@
 """``svfdi paper``: the paper's Tables 2-6 recomputed beside the printed values, and an isolability analysis.
 
 ``--json`` prints ``{"tables": [{"table": "2", "rows": [{"label", "printed", "computed", "abs_err"}]}, ...],
-"notes": [...]}`` with complex values as ``[re, im]`` (built by :func:`svfdi_stream.paper.reproduce`); without
+"notes": [...]}`` with complex values as ``[re, im]`` (built by :func:`svfdi_stream.models.paper.reproduce`); without
 it the same content is printed as side-by-side tables.
 """
 
@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from svfdi_stream.errors import ConfigError
-    from svfdi_stream.paper import reproduce
+    from svfdi_stream.models.paper import reproduce
 
     if args.runs < 10:
         raise ConfigError(f"--runs must be at least 10 for a covariance of six values, got {args.runs}",

@@ -31,7 +31,7 @@ def add_common_monitor_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_rerun_options(parser: argparse.ArgumentParser) -> None:
-    from svfdi_stream.rerun_sink import add_rerun_arguments
+    from svfdi_stream.sinks.rerun import add_rerun_arguments
 
     add_rerun_arguments(parser)
 
@@ -63,8 +63,8 @@ def format_summary(summary: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     from svfdi_stream.errors import ConfigError
     from svfdi_stream.replay import replay_file
-    from svfdi_stream.rerun_sink import feature_label, sink_from_args
-    from svfdi_stream.signature import Signature
+    from svfdi_stream.sinks.rerun import feature_label, sink_from_args
+    from svfdi_stream.detect.signature import Signature
 
     if args.speed <= 0:
         raise ConfigError(f"--speed must be positive, got {args.speed}", field="--speed")

@@ -71,8 +71,8 @@ class _RealTime:
 def run(args: argparse.Namespace) -> int:
     from svfdi_stream import __version__
     from svfdi_stream.errors import ConfigError
-    from svfdi_stream.plants import get_plant
-    from svfdi_stream.simulate import parse_fault, simulate
+    from svfdi_stream.models.plants import get_plant
+    from svfdi_stream.models.simulate import parse_fault, simulate
 
     if args.output == "-" and args.json:
         raise ConfigError("with -o - the recording goes to stdout: --json cannot go there too", field="--json")

@@ -6,7 +6,7 @@ Symbols (the paper's): ``y`` is the output sequence, shape (L + K - 1, p) for p 
     H[i*p:(i+1)*p, j] = y[i + j]        for 0 <= i < L, 0 <= j < K,
 
 and ``σ_1 >= σ_2 >= ...`` are its singular values. This module is the reference (the oracle the streaming
-engine in :mod:`svfdi_stream.engine` is tested against) and the builder other modules (ERA) reuse.
+engine in :mod:`svfdi_stream.engine.window_svd` is tested against) and the builder other modules (ERA) reuse.
 """
 
 from __future__ import annotations

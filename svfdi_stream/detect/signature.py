@@ -2,7 +2,7 @@
 
 Learning (:meth:`Signature.learn`) from one or more nominal segments (n_i × p arrays):
 
-1. configuration: given, or chosen by :func:`svfdi_stream.autoconfig.auto_configure`;
+1. configuration: given, or chosen by :func:`svfdi_stream.detect.autoconfig.auto_configure`;
 2. reference: per-channel standardisation and (subspace) the CVA weights and nominal subspaces U0, V0, U0⊥
    from the correlation Hankel pooled over all nominal data;
 3. statistics by cross-fitting: the windows are split in two contiguous folds (a gap of one window
@@ -36,17 +36,17 @@ from typing import Any
 import numpy as np
 from scipy import stats as _st
 
-from svfdi_stream.autoconfig import Config, auto_configure
-from svfdi_stream.comparator import Cusum, DirectionalCusum
+from svfdi_stream.detect.autoconfig import Config, auto_configure
+from svfdi_stream.detect.comparator import Cusum, DirectionalCusum
 from svfdi_stream.errors import ConfigError, DataError, SignatureError
-from svfdi_stream.features import (
+from svfdi_stream.detect.features import (
     Decimator,
     SingularValueFeature,
     SubspaceFeature,
     SubspaceReference,
     fit_subspace_reference,
 )
-from svfdi_stream.isolation import (
+from svfdi_stream.detect.isolation import (
     Directions,
     detectability,
     extract,
@@ -187,8 +187,8 @@ class Signature:
         config : Config, optional; otherwise chosen from the data with the given overrides
         feature, decimate, rows, cols, rank, hop, normalise : overrides of the auto-configuration
         false_alarms_per_hour : target false-alarm rate of the calibrated thresholds
-        model : a :class:`~svfdi_stream.plants.Plant` for model fault directions, optional
-        model_options : keyword arguments of :func:`~svfdi_stream.isolation.model_directions`
+        model : a :class:`~svfdi_stream.models.plants.Plant` for model fault directions, optional
+        model_options : keyword arguments of :func:`~svfdi_stream.detect.isolation.model_directions`
         fault_recordings : [(parameter, relative drift, y, source name)] labelled recordings, optional
         sources : provenance entries ({"file", "sha256", ...}) of the nominal data
         """

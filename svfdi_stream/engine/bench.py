@@ -1,4 +1,4 @@
-"""The per-window latency benchmark of :class:`svfdi_stream.engine.WindowSVD` (``svfdi bench``).
+"""The per-window latency benchmark of :class:`svfdi_stream.engine.window_svd.WindowSVD` (``svfdi bench``).
 
 Workloads (DESIGN: p channels, L block rows, K columns, r rank) W1-W3 run at hop 1 and hop 16, on one
 process and as two independent streams on two processes. Per run:
@@ -119,7 +119,7 @@ def measure(run: Run, barrier: object | None = None) -> dict:
     """Measure one process's share of a run (called in a worker process; see :func:`run_suite`)."""
     from scipy.sparse.linalg import svds
 
-    from svfdi_stream.engine import WindowSVD
+    from svfdi_stream.engine.window_svd import WindowSVD
 
     p, L, K, r = WORKLOADS[run.workload]
     h = run.hop

@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from svfdi_stream.plants import Plant, get_plant, observability_matrix
-from svfdi_stream.simulate import discretize, markov_parameters
+from svfdi_stream.models.plants import Plant, get_plant, observability_matrix
+from svfdi_stream.models.simulate import discretize, markov_parameters
 
 PLANTS = ("paper-uncoupled", "paper-coupled")
 DT = 0.01  # s
@@ -455,7 +455,7 @@ def isolability_table(*, runs: int = 200, snr_db: float = 40.0, seed: int = 0, z
                 "angle_deg": [[_num(v) for v in r] for r in iso["angle_deg"]],
                 "isolate": [[_num(v) for v in r] for r in iso["isolate"]],
                 "hard_pairs": hard,
-                # the monitor's criterion (svfdi_stream.isolation.isolability): |cos φ| > 0.9 cannot be told apart
+                # the monitor's criterion (svfdi_stream.detect.isolation.isolability): |cos φ| > 0.9 cannot be told apart
                 "cos_above_0.9": [[PARAMETERS[a], PARAMETERS[b]] for a in range(len(PARAMETERS))
                                   for b in range(a + 1, len(PARAMETERS))
                                   if np.cos(np.radians(iso["angle_deg"][a, b])) > 0.9]})

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy import signal
 
-from svfdi_stream.engine import WindowSVD
+from svfdi_stream.engine.window_svd import WindowSVD
 from svfdi_stream.errors import ConfigError, DataError
 
 __all__ = ["Decimator", "SubspaceReference", "SingularValueFeature", "SubspaceFeature", "anti_alias_sos",

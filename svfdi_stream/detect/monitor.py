@@ -1,6 +1,6 @@
 """The streaming monitor: features → calibrated tests → alarm state → isolation, per window.
 
-Per window the monitor computes the feature (see :mod:`svfdi_stream.features`), the omnibus T², the
+Per window the monitor computes the feature (see :mod:`svfdi_stream.detect.features`), the omnibus T², the
 directional GLR (when the signature has fault directions) and a CUSUM: two-sided per fault direction on the
 standardised projections when there are directions, else over T². Each test is thresholded at its own
 calibrated threshold; the window's ``statistic`` is the largest ratio statistic / threshold over the
@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from svfdi_stream.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus
+from svfdi_stream.detect.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus
 from svfdi_stream.errors import DataError
-from svfdi_stream.isolation import rank_parameters
+from svfdi_stream.detect.isolation import rank_parameters
 from svfdi_stream.results import AlarmEvent, Hypothesis, WindowBatch
 
 __all__ = ["Monitor", "MonitorUpdate"]

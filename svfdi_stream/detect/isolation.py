@@ -3,7 +3,7 @@
 Symbols: x (d,) a window's feature, J (d × q) the fault directions ∂x/∂θ_j per unit *relative* drift of
 parameter θ_j (column j), P = Σ⁻¹ the nominal precision of one window's feature; the pooled directions Jp
 (dp × q) are the same derivatives of the pooled feature (``from_pooled`` of the mean pool vector, see
-:mod:`svfdi_stream.features`), whose nominal value is 0 by construction of the subspace reference.
+:mod:`svfdi_stream.detect.features`), whose nominal value is 0 by construction of the subspace reference.
 
 Directions come from
 
@@ -100,7 +100,7 @@ def model_directions(make_feature, plant, *, rate_hz: float, duration_s: float =
                      snr_db: float | None = 40.0, seed: int = 7, impulse_period_s: float | None = None,
                      ) -> Directions:
     """Central finite differences of the mean feature on the simulated plant, common random numbers."""
-    from svfdi_stream.simulate import simulate
+    from svfdi_stream.models.simulate import simulate
 
     names = tuple(plant.parameters if parameters is None else parameters)
     kw = dict(duration_s=duration_s, rate_hz=rate_hz, excitation=excitation, snr_db=snr_db, seed=seed,

@@ -2,7 +2,7 @@
 
 Symbols: p channels, L block rows, K columns, r tracked singular values, h the hop. A *window* is the
 pL × K block Hankel H of the last N = L + K - 1 samples (``H[i*p:(i+1)*p, j] = y[s + i + j]``, see
-:func:`svfdi_stream.hankel.block_hankel`), and σ_1 >= ... >= σ_r are its r largest singular values.
+:func:`svfdi_stream.engine.hankel.block_hankel`), and σ_1 >= ... >= σ_r are its r largest singular values.
 
 Window timing. Counting samples from 0 since construction or :meth:`WindowSVD.reset`, the first window
 ends at sample N - 1 (the N-th sample) and then one ends at every h-th sample: at samples N - 1 + k h,
@@ -12,7 +12,7 @@ same windows and (to round-off) the same values.
 
 Methods. ``method="exact"`` rebuilds H and calls LAPACK (``numpy.linalg.svd``) per window: the oracle.
 ``method="fast"`` (default) runs one numba kernel per ``update`` call (see
-:mod:`svfdi_stream._engine_kernels`): sliding lag products of the Gram G = H Hᵀ, a warm-started subspace
+:mod:`svfdi_stream.engine._kernels`): sliding lag products of the Gram G = H Hᵀ, a warm-started subspace
 of r + g directions kept consistent with G at O(pL (r + g)) per sample, Ritz values per window with a
 residual certificate of their error, block Rayleigh-Ritz steps on the Ritz vectors and their residuals when
 the certificate is too loose, an exact rebuild of the lag products every ``refresh`` samples, and the exact
@@ -144,7 +144,7 @@ class WindowSVD:
         self._resets = 0
         self._last_u: np.ndarray | None = None
         if method == "fast":
-            from svfdi_stream import _engine_kernels as kern
+            from svfdi_stream.engine import _kernels as kern
 
             self._kern = kern
             m = r + g

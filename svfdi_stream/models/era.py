@@ -465,8 +465,8 @@ def identify(
 
     Examples
     --------
-    >>> from svfdi_stream.plants import get_plant
-    >>> from svfdi_stream.simulate import simulate
+    >>> from svfdi_stream.models.plants import get_plant
+    >>> from svfdi_stream.models.simulate import simulate
     >>> sim = simulate(get_plant("paper-coupled"), duration_s=60, rate_hz=20, excitation="impulse", snr_db=None)
     >>> modes = identify(sim.y, 0.05)
     >>> np.round(modes.frequency_hz * 2 * np.pi, 4)

@@ -22,7 +22,7 @@ A default blueprint lays out the views; it is sent with the recording so a viewe
 Modes: ``save`` writes an .rrd file; ``spawn`` starts the native viewer (needs a display); ``serve``
 hosts a gRPC server and a web viewer on 127.0.0.1 only and prints the URL to open; ``connect`` streams
 to a running viewer or server at a ``rerun+http://…/proxy`` URL. Starting viewers and reaching them:
-:mod:`svfdi_stream.rerun_viewer`.
+:mod:`svfdi_stream.sinks.rerun_viewer`.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from typing import Literal
 import numpy as np
 
 from svfdi_stream.errors import ConfigError, DataError
-from svfdi_stream.rerun_viewer import (
+from svfdi_stream.sinks.rerun_viewer import (
     ViewerError,
     free_port,
     has_display,

@@ -27,7 +27,7 @@ from scipy.linalg import expm, solve_discrete_lyapunov
 
 from svfdi_stream.config import JIT
 from svfdi_stream.errors import ConfigError
-from svfdi_stream.plants import Plant, StateSpace
+from svfdi_stream.models.plants import Plant, StateSpace
 
 Excitation = Literal["ambient", "impulse"]
 
@@ -202,7 +202,7 @@ def simulate(
 
     Examples
     --------
-    >>> from svfdi_stream.plants import get_plant
+    >>> from svfdi_stream.models.plants import get_plant
     >>> sim = simulate(get_plant("chain4"), duration_s=10, rate_hz=100, seed=1)
     >>> sim.y.shape, sim.channels
     ((1000, 4), ('q1', 'q2', 'q3', 'q4'))

@@ -1,6 +1,6 @@
 """Choose the window configuration from nominal data, and say why.
 
-The choices (symbols as in :mod:`svfdi_stream.features`):
+The choices (symbols as in :mod:`svfdi_stream.detect.features`):
 
 - feature: impulse-like data (spiky second differences, a decaying envelope, or an output that repeats
   at long lags: a train of impulse responses) → the paper's singular values (``sv``); stationary ambient
@@ -287,7 +287,7 @@ def auto_configure(segments: list[np.ndarray], *, rate_hz: float, feature: str =
 
     if rank is None:
         if feature == "subspace":
-            from svfdi_stream.features import Decimator, fit_subspace_reference
+            from svfdi_stream.detect.features import Decimator, fit_subspace_reference
 
             dec = []
             for s in segs:

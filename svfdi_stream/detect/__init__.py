@@ -1,0 +1,14 @@
+"""Detection and isolation: from windows of samples to alarms that name a parameter.
+
+- ``features``: per-window features (the paper's normalised singular values; the subspace tilt of a
+  CVA-weighted correlation Hankel) over the engine.
+- ``autoconfig``: the Hankel configuration chosen from nominal data, with its reason.
+- ``signature``: the learned nominal signature (statistics, calibrated thresholds, fault directions) and
+  its versioned JSON file.
+- ``comparator``: omnibus, directional and CUSUM tests against the signature; alarm state with hysteresis.
+- ``isolation``: ranked fault hypotheses with drift estimates.
+- ``monitor``: ``Monitor``, the streaming pipeline of the above (``update(block, t_ns)``).
+
+Layer rule (enforced by tests/test_layers.py): detect may import ``engine``, ``models``, ``config``,
+``errors`` and ``results``, never ``io``, ``sinks``, ``replay``, ``fleet`` or ``commands``.
+"""

@@ -1,0 +1,11 @@
+"""The streaming Hankel engine: samples in, windows' singular values out.
+
+- ``ring``: the mirrored ring buffer every window is read from (one contiguous view per window).
+- ``window_svd``: ``WindowSVD``, the sliding-Gram, warm-started, certified truncated SVD per window;
+  ``_kernels`` holds its numba kernels (arrays and scalars only).
+- ``hankel``: the plain reference (explicit block Hankel + LAPACK) every fast path is tested against.
+- ``bench``: the per-window latency suite behind ``svfdi bench``.
+
+Layer rule (enforced by tests/test_layers.py): the engine imports only ``config``, ``errors`` and
+``results`` from the package, never ``io``, ``detect``, ``models``, ``sinks``, ``replay`` or ``commands``.
+"""
