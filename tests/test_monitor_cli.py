@@ -23,11 +23,11 @@ import numpy as np
 import pytest
 from test_live import start_logger
 
-from svfdi_stream.autoconfig import Config
+from svfdi_stream.detect.autoconfig import Config
 from svfdi_stream.cli import main
 from svfdi_stream.io.output import read_output
 from svfdi_stream.io.writer import write_recording
-from svfdi_stream.signature import Signature
+from svfdi_stream.detect.signature import Signature
 
 CHANNELS = ["y0", "y1", "y2"]
 RATE_HZ = 100.0
@@ -253,13 +253,26 @@ def test_sigterm_while_following_finishes_the_outputs(case, tmp_path):
     logger = start_logger(tmp_path, rec, npz=case["npz"], cut_after=10, cut_mode="hang", sleep_s=0.0)
     mon = subprocess.Popen(monitor_cmd(str(rec), case["sig"], "--follow", "-o", str(out)), env=ENV,
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Ready when the monitor says it has read everything and waits for more (its idle line on stderr):
+    # an explicit condition, not a sleep that a loaded machine can outrun.
+    err_lines: list[str] = []
+    waiting = threading.Event()
+
+    def read_stderr() -> None:
+        for line in mon.stderr:
+            err_lines.append(line)
+            if "still waiting" in line:
+                waiting.set()
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
     try:
-        deadline = time.monotonic() + 60
-        while not out.exists() and mon.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.02)
-        time.sleep(0.2)
+        assert waiting.wait(timeout=180), "".join(err_lines)
         mon.send_signal(signal.SIGTERM)
-        stdout, stderr = mon.communicate(timeout=60)
+        stdout = mon.stdout.read()
+        mon.wait(timeout=60)
+        reader.join(timeout=60)
+        stderr = "".join(err_lines)
     finally:
         mon.kill()
         logger.kill()
@@ -344,7 +357,7 @@ def mcap_parts(npz: Path, per_flush: int = 5, batch: int = 10) -> list[bytes]:
 def test_foxglove_server_from_the_command_line(case):
     from test_foxglove_sink import FoxgloveClient
 
-    from svfdi_stream.foxglove_sink import LOG_TOPIC, WINDOWS_TOPIC
+    from svfdi_stream.sinks.foxglove import LOG_TOPIC, WINDOWS_TOPIC
 
     parts = mcap_parts(case["npz"])
     mon = subprocess.Popen(monitor_cmd("-", case["sig"], "--foxglove-server", "--port", "0"), env=ENV,
@@ -398,8 +411,8 @@ def test_foxglove_server_from_the_command_line(case):
 
 @pytest.mark.parametrize("mode", ["pipe", "follow"])
 def test_simulate_realtime_as_the_logger(tmp_path, capsys, monkeypatch, mode):
-    from svfdi_stream.plants import get_plant
-    from svfdi_stream.simulate import simulate
+    from svfdi_stream.models.plants import get_plant
+    from svfdi_stream.models.simulate import simulate
 
     nominal = simulate(get_plant("paper-uncoupled"), duration_s=120, seed=1)
     cfg = Config(feature="sv", rate_hz=nominal.rate_hz, decimate=1, rows=6, cols=60, rank=4, hop=20)
