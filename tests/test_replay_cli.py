@@ -67,7 +67,9 @@ def test_bundled_recording_remakes_from_its_manifest_command(tmp_path):
     t0, y0, _ = Recording(NOMINAL).read_all()
     t1, y1, _ = Recording(tmp_path / "again.mcap").read_all()
     np.testing.assert_array_equal(t0, t1)
-    np.testing.assert_array_equal(y0, y1)
+    # Same seed, same draws: equal to the round-off of the linear algebra (LAPACK/BLAS builds differ
+    # in the last bits); a different seed or configuration differs by the signal's own size.
+    np.testing.assert_allclose(y1, y0, rtol=0, atol=1e-12 * np.abs(y0).max())
 
 
 def test_main_job_detects_and_isolates_the_k2_drop(k2_summary):
