@@ -27,10 +27,29 @@ class Hypothesis:
 
 
 @dataclass(frozen=True)
+class ModeShift:
+    """One identified mode's estimated change: relative ``frequency_shift`` and ``damping_shift`` (-0.008 =
+    -0.8 %) of mode number ``mode`` (1-based, by nominal frequency ``frequency_hz``); ``score`` is the share
+    of the deviation its directions explain."""
+
+    mode: int
+    frequency_hz: float
+    frequency_shift: float
+    damping_shift: float
+    score: float
+
+    def to_json(self) -> dict[str, Any]:
+        return {"mode": int(self.mode), "frequency_hz": float(self.frequency_hz),
+                "frequency_shift": float(self.frequency_shift), "damping_shift": float(self.damping_shift),
+                "score": float(self.score)}
+
+
+@dataclass(frozen=True)
 class AlarmEvent:
     """An alarm raised or cleared at window ``window`` (time ``t_ns``).
 
-    ``onset_ns`` is the estimated start of the change; ``isolation`` the ranking, best first.
+    ``onset_ns`` is the estimated start of the change; ``isolation`` the ranking, best first; ``modes`` the
+    identified modes' estimated shifts (modal isolation), best first.
     """
 
     kind: Literal["raised", "cleared"]
@@ -40,6 +59,7 @@ class AlarmEvent:
     threshold: float
     onset_ns: int | None = None
     isolation: tuple[Hypothesis, ...] = ()
+    modes: tuple[ModeShift, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -113,7 +113,9 @@ def test_summary_fields(signature, k2_run):
     s = mon.summary(int(k2_run.t_ns[0]))
     assert set(s) == {"windows", "first_alarm_s", "config", "alarms"}
     a = s["alarms"][0]
-    assert set(a) == {"raised_s", "cleared_s", "onset_s", "statistic", "isolation_at_raise", "isolation"}
+    assert set(a) == {"raised_s", "cleared_s", "onset_s", "statistic", "isolation_at_raise", "isolation",
+                      "modes_at_raise", "modes"}
+    assert {m["mode"] for m in a["modes"]} == set(range(1, len(signature.modal.frequency_hz) + 1))
     assert a["cleared_s"] is None  # still raised at the end
     assert s["first_alarm_s"] == a["raised_s"]
     assert {h["parameter"] for h in a["isolation"]} == {"k1", "k2", "k3", "k4"}
@@ -124,8 +126,8 @@ def test_per_test_ratios_make_up_the_statistic(signature, k2_run):
     mon = Monitor(signature)
     up = mon.update(k2_run.y, k2_run.t_ns)
     r = mon.last_ratios
-    assert set(r) == {"omnibus", "glr", "cusum"}
-    np.testing.assert_allclose(np.maximum.reduce([r["omnibus"], r["glr"], r["cusum"]]), up.windows.statistic)
-    assert (r["cusum"] >= 0).all()
+    assert set(r) == {"omnibus", "accumulated"}
+    np.testing.assert_allclose(np.maximum(r["omnibus"], r["accumulated"]), up.windows.statistic)
+    assert (r["accumulated"] >= 0).all()
     mon.update(k2_run.y[:3], k2_run.t_ns[-1] + 1 + np.arange(3))
     assert mon.last_ratios == {}

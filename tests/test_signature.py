@@ -42,7 +42,10 @@ def test_learned_signature_contents(sig, nominal):
     t = sig.thresholds
     assert t["false_alarms_per_hour"] == pytest.approx(1 / 24)
     assert "cross-fitted" in t["method"]
-    for name in ("omnibus", "cusum"):
+    # no model, no labels: modal directions from the identified modes, the accumulated GLR along them
+    assert sig.modal is not None and set(t["tests"]) == {"omnibus", "accumulated"}
+    assert t["tests"]["accumulated"]["surrogate_hours"] >= 20
+    for name in ("omnibus", "accumulated"):
         assert t["tests"][name]["held_out_windows"] <= sig.stats["windows"]
         assert t["tests"][name]["threshold"] > 0
     assert sig.provenance["sources"][0]["sha256"] == "0" * 64

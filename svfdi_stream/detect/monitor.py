@@ -24,10 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from svfdi_stream.detect.accumulate import AccumulatedGLR, whitening
 from svfdi_stream.detect.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus
-from svfdi_stream.errors import DataError
 from svfdi_stream.detect.isolation import rank_parameters
-from svfdi_stream.results import AlarmEvent, Hypothesis, WindowBatch
+from svfdi_stream.detect.modal import rank_modes
+from svfdi_stream.errors import DataError
+from svfdi_stream.results import AlarmEvent, Hypothesis, ModeShift, WindowBatch
 
 __all__ = ["Monitor", "MonitorUpdate"]
 
@@ -51,6 +53,8 @@ class _Alarm:
     latest: tuple[Hypothesis, ...]
     cleared_ns: int | None = None
     peak: float = 0.0
+    modes_at_raise: tuple[ModeShift, ...] = ()
+    modes: tuple[ModeShift, ...] = ()
 
 
 class Monitor:
@@ -78,17 +82,27 @@ class Monitor:
         self._omnibus = Omnibus(mean=mean, precision=P)
         self._h_omni = float(tests["omnibus"]["threshold"])
         self._dirs = signature.directions
+        self._modal = signature.modal
+        self._mean = mean
         self._glr = None
-        if self._dirs is not None:
-            self._glr = DirectionalGLR(mean=mean, precision=P, directions=self._dirs.J)
-            self._h_glr = float(tests["glr"]["threshold"])
-        c = tests["cusum"]
+        self._acc = None
         self._dcusum = None
-        if c.get("kind") == "directional" and self._glr is not None:
-            self._dcusum = DirectionalCusum(scale=np.asarray(c["scale"], float), k=c["k"])
-        else:
-            self._cusum = Cusum(source=None, center=c["center"], spread=c["spread"], k=c["k"])
-        self._h_cusum = float(c["threshold"])
+        if "accumulated" in tests:  # version 2: the GLR accumulated since a candidate onset
+            a = tests["accumulated"]
+            self._acc = AccumulatedGLR.from_json(a["test"])
+            basis = self._dirs.J if a.get("basis", "directions") == "directions" else self._modal.J
+            self._W = whitening(basis, P, self._acc.groups)
+            self._h_acc = float(a["threshold"])
+        else:  # version 1: per-window directional GLR and a CUSUM
+            if self._dirs is not None:
+                self._glr = DirectionalGLR(mean=mean, precision=P, directions=self._dirs.J)
+                self._h_glr = float(tests["glr"]["threshold"])
+            c = tests["cusum"]
+            if c.get("kind") == "directional" and self._glr is not None:
+                self._dcusum = DirectionalCusum(scale=np.asarray(c["scale"], float), k=c["k"])
+            else:
+                self._cusum = Cusum(source=None, center=c["center"], spread=c["spread"], k=c["k"])
+            self._h_cusum = float(c["threshold"])
         self._reset_hist: deque[int] = deque(maxlen=HISTORY_WINDOWS)  # window end times by running index
         self._state = AlarmState(raise_windows=raise_windows, clear_windows=clear_windows, clear_ratio=clear_ratio)
         self._pooled0 = np.asarray(signature.stats.get("pooled_nominal", np.zeros(mean.shape)), float)
@@ -167,14 +181,26 @@ class Monitor:
             primary = stat_o * self._h_omni
         alarm = np.empty(n, bool)
         events: list[AlarmEvent] = []
-        per_test = {"omnibus": stat_o.copy(), "cusum": np.empty(n)}
+        per_test = {"omnibus": stat_o.copy()}
+        if self._acc is not None:
+            acc = self._acc.update((feats - self._mean) @ self._W) / self._h_acc
+            per_test["accumulated"] = acc
+        else:
+            per_test["cusum"] = np.empty(n)
         if self._glr is not None:
             per_test["glr"] = g / self._h_glr
         index = np.arange(self._window, self._window + n, dtype=np.int64)
         for i in range(n):
             t = int(t_end[i])
             self._reset_hist.append(t)
-            if z is not None:
+            if self._acc is not None:
+                c = float(acc[i])
+                # onset: the end of the last window before the winning accumulation length
+                back = int(self._acc.last_length[i])
+                self._reset_t = None if back >= len(self._reset_hist) else self._reset_hist[-1 - back]
+                ratio[i] = max(ratio[i], c)
+                sustained = c >= 1.0
+            elif z is not None:
                 dc = self._dcusum
                 c = dc.step(z[i])
                 # onset: the end of the last window at which the largest sum was zero
@@ -184,25 +210,28 @@ class Monitor:
                 c = self._cusum.step(float(primary[i]))
                 if c == 0.0:
                     self._reset_t = t
-            per_test["cusum"][i] = c / self._h_cusum
-            ratio[i] = max(ratio[i], c / self._h_cusum)
+            if self._acc is None:
+                per_test["cusum"][i] = c / self._h_cusum
+                ratio[i] = max(ratio[i], c / self._h_cusum)
+                sustained = c >= self._h_cusum
             self._cum = pools[i].copy() if self._cum is None else self._cum + pools[i]
             self._t_hist.append(t)
             self._cum_hist.append(self._cum.copy())
-            kind = self._state.step(float(ratio[i]), sustained=c >= self._h_cusum)
+            kind = self._state.step(float(ratio[i]), sustained=sustained)
             if kind == "raised":
                 onset = self._reset_t if self._reset_t is not None and self._reset_t < t else None
-                iso = self._isolate(onset, t)
-                self._open = _Alarm(t, onset, float(ratio[i]), iso, iso, peak=float(ratio[i]))
+                iso, modes = self._isolate(onset, t)
+                self._open = _Alarm(t, onset, float(ratio[i]), iso, iso, peak=float(ratio[i]), modes_at_raise=modes,
+                                    modes=modes)
                 self._alarms.append(self._open)
-                events.append(AlarmEvent("raised", t, int(index[i]), float(ratio[i]), 1.0, onset, iso))
+                events.append(AlarmEvent("raised", t, int(index[i]), float(ratio[i]), 1.0, onset, iso, modes))
             elif self._open is not None:
                 self._open.peak = max(self._open.peak, float(ratio[i]))
-                self._open.latest = self._isolate(self._open.onset_ns, t)
+                self._open.latest, self._open.modes = self._isolate(self._open.onset_ns, t)
                 if kind == "cleared":
                     self._open.cleared_ns = t
                     events.append(AlarmEvent("cleared", t, int(index[i]), float(ratio[i]), 1.0,
-                                             self._open.onset_ns, self._open.latest))
+                                             self._open.onset_ns, self._open.latest, self._open.modes))
                     self._open = None
             alarm[i] = self._state.active
             if scores is not None and self._open is not None:
@@ -215,10 +244,10 @@ class Monitor:
                             parameters=self.parameters)
         return MonitorUpdate(batch, events)
 
-    def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[Hypothesis, ...]:
-        """Rank parameters on the pool vectors of the windows since the onset."""
-        if self._dirs is None or not self._cum_hist:
-            return ()
+    def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[tuple[Hypothesis, ...], tuple[ModeShift, ...]]:
+        """Rank parameters and modes on the pool vectors of the windows since the onset."""
+        if (self._dirs is None and self._modal is None) or not self._cum_hist:
+            return (), ()
         times = np.fromiter(self._t_hist, np.int64, len(self._t_hist))
         last = len(times) - 1
         if onset_ns is None:
@@ -237,8 +266,12 @@ class Monitor:
         else:
             frac = np.clip((times[first:] - onset_ns) / max(self._window_ns, 1), 0.0, 1.0)
             covered = float(max(frac.mean(), 0.25))
-        hyps = rank_parameters(self._dirs, self.signature.precision, pooled)
-        return tuple(Hypothesis(h.parameter, h.score, h.drift / covered) for h in hyps)
+        P = self.signature.precision
+        modes = () if self._modal is None else rank_modes(self._modal, P, pooled, covered)
+        if self._dirs is None:
+            return (), modes
+        hyps = rank_parameters(self._dirs, P, pooled)
+        return tuple(Hypothesis(h.parameter, h.score, h.drift / covered) for h in hyps), modes
 
     def finish(self) -> list[AlarmEvent]:
         """End of the stream: alarms still raised stay open (``cleared_s`` null); no new events."""
@@ -253,6 +286,9 @@ class Monitor:
         alarms = [{"raised_s": s(a.raised_ns), "cleared_s": s(a.cleared_ns), "onset_s": s(a.onset_ns),
                    "statistic": a.statistic,
                    "isolation_at_raise": [h.to_json() for h in a.at_raise],
-                   "isolation": [h.to_json() for h in a.latest]} for a in self._alarms]
+                   "isolation": [h.to_json() for h in a.latest],
+                   **({} if self._modal is None else {"modes_at_raise": [m.to_json() for m in a.modes_at_raise],
+                                                     "modes": [m.to_json() for m in a.modes]})}
+                  for a in self._alarms]
         return {"windows": int(self._window), "first_alarm_s": alarms[0]["raised_s"] if alarms else None,
                 "config": self.config, "alarms": alarms}

@@ -37,7 +37,10 @@ import numpy as np
 from scipy import stats as _st
 
 from svfdi_stream.detect.autoconfig import Config, auto_configure
+from svfdi_stream.detect.calibration import calibrate_accumulated, calibrate_threshold
+from svfdi_stream.detect.accumulate import power_diagnostics, whitening
 from svfdi_stream.detect.comparator import Cusum, DirectionalCusum
+from svfdi_stream.detect.modal import ModalDirections, modal_directions
 from svfdi_stream.errors import ConfigError, DataError, SignatureError
 from svfdi_stream.detect.features import (
     Decimator,
@@ -56,8 +59,10 @@ from svfdi_stream.detect.isolation import (
 )
 
 FORMAT = "svfdi-signature"
-VERSION = 1
+VERSION = 2  # 2: accumulated GLR, modal directions ("modal"); version-1 files are still read
 DEFAULT_FALSE_ALARMS_PER_HOUR = 1.0 / 24.0
+DEFAULT_SURROGATE_HOURS = 24.0
+WARN_DETECT_S = 300.0  # learn warns when a 5 % change would take longer than this to detect
 CUSUM_K = 2.0  # allowance of the directional CUSUM, in held-out standard deviations of a projection
 
 __all__ = ["Signature", "FORMAT", "VERSION", "calibrate_threshold", "shrunk_covariance"]
@@ -86,53 +91,6 @@ def shrunk_covariance(X: np.ndarray, n_eff: float) -> tuple[np.ndarray, np.ndarr
     return mu, C, lam
 
 
-def _extremal_index(values: np.ndarray, level: float, run: int) -> float:
-    """Runs estimator: clusters (exceedances separated by more than ``run`` windows) per exceedance."""
-    idx = np.nonzero(values >= level)[0]
-    if len(idx) == 0:
-        return 1.0
-    clusters = 1 + int(np.sum(np.diff(idx) > run))
-    return float(clusters / len(idx))
-
-
-def calibrate_threshold(values: Sequence[np.ndarray], *, alarms_per_hour: float, windows_per_hour: float,
-                        run: int) -> dict:
-    """Threshold for ``alarms_per_hour`` exceedance clusters from held-out null ``values`` (one array per
-    contiguous sequence of windows). Returns the threshold and how it was obtained."""
-    seqs = [np.asarray(v, float) for v in values if len(v)]
-    allv = np.concatenate(seqs) if seqs else np.empty(0)
-    if len(allv) < 8:
-        raise DataError(f"only {len(allv)} held-out nominal windows: too few to calibrate a threshold "
-                        "(give more nominal data, or a shorter window)")
-    u = float(np.quantile(allv, 0.8))
-    theta = float(np.mean([_extremal_index(s, u, run) for s in seqs]))
-    theta = float(np.clip(theta, 1.0 / max(run, 1), 1.0))
-    alpha = alarms_per_hour / (windows_per_hour * theta)
-    alpha = float(min(alpha, 0.2))
-    exc = allv[allv > u] - u
-    info: dict[str, Any] = {"alpha_per_window": alpha, "extremal_index": theta, "held_out_windows": int(len(allv)),
-                            "held_out_max": float(allv.max()), "tail_level": u}
-    if len(exc) >= 20:
-        xi, _, sigma = _st.genpareto.fit(exc, floc=0.0)
-        # a bounded tail (ξ < 0) fitted to a few dozen exceedances is not trusted for extrapolation far beyond
-        # them: at least exponential (ξ = 0); σ refitted for that shape
-        if xi < 0:
-            xi, sigma = 0.0, float(np.mean(exc))
-        xi = float(min(xi, 0.5))
-        sigma = float(np.mean(exc) * (1 - xi)) if not np.isfinite(sigma) or sigma <= 0 else float(sigma)
-        q = alpha / 0.2  # P(X > h | X > u) with P(X > u) = 0.2
-        h = u + float(_st.genpareto.ppf(1 - q, xi, loc=0.0, scale=sigma))
-        info.update(tail="generalised Pareto above the 80 % quantile", shape=xi, scale=sigma, exceedances=len(exc))
-    else:
-        m, v = float(allv.mean()), float(allv.var())
-        a = v / (2 * m) if m > 0 and v > 0 else 1.0
-        nu = 2 * m * m / v if m > 0 and v > 0 else 1.0
-        h = float(a * _st.chi2.isf(alpha, nu))
-        info.update(tail="moment-matched scaled chi-square", scale=a, dof=nu)
-    info["threshold"] = float(max(h, allv.max() * 0 + u))
-    return info
-
-
 @dataclass
 class Signature:
     """A learned nominal signature (see the module docstring)."""
@@ -145,6 +103,7 @@ class Signature:
     directions: Directions | None = None
     diagnostics: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
+    modal: ModalDirections | None = None
     _text: str | None = field(default=None, repr=False, compare=False)
 
     # ------------------------------------------------------------------ features
@@ -176,7 +135,8 @@ class Signature:
               rows: int | None = None, cols: int | None = None, rank: int | None = None, hop: int | None = None,
               normalise: str = "energy", false_alarms_per_hour: float = DEFAULT_FALSE_ALARMS_PER_HOUR, model=None,
               model_options: dict | None = None, fault_recordings: Sequence[tuple[str, float, np.ndarray, str]] = (),
-              sources: Sequence[dict] = (), command: str = "") -> Signature:
+              sources: Sequence[dict] = (), command: str = "", test: str = "accumulated",
+              surrogate_hours: float = DEFAULT_SURROGATE_HOURS, modal_isolation: bool = True) -> Signature:
         """Learn a signature from nominal segments.
 
         Parameters
@@ -191,6 +151,11 @@ class Signature:
         model_options : keyword arguments of :func:`~svfdi_stream.detect.isolation.model_directions`
         fault_recordings : [(parameter, relative drift, y, source name)] labelled recordings, optional
         sources : provenance entries ({"file", "sha256", ...}) of the nominal data
+        test : "accumulated" (the GLR accumulated since a candidate onset, see
+            :mod:`svfdi_stream.detect.accumulate`, when there are fault or modal directions) or "window"
+            (per-window GLR and CUSUM, the version-1 tests)
+        surrogate_hours : hours of surrogate nominal data the accumulated test is calibrated on
+        modal_isolation : identify the modes and learn modal directions (subspace feature)
         """
         segs = [np.asarray(nominal, float)] if isinstance(nominal, np.ndarray) else [np.asarray(s, float)
                                                                                    for s in nominal]
@@ -255,23 +220,45 @@ class Signature:
         if directions is not None and directions.J.shape[0] != d:
             raise ConfigError("fault directions do not match the feature dimension", field="--model")
 
-        held: dict[str, list[np.ndarray]] = {"omnibus": [], "glr": [], "z": []}
+        modal, modal_note = None, ""
+        if cfg.feature == "subspace" and modal_isolation:
+            try:
+                modal = modal_directions(make(), dec, pools, dt=cfg.decimate / cfg.rate_hz)
+            except (DataError, np.linalg.LinAlgError) as err:
+                modal_note = f"no modal directions: {err}"
+        # hypotheses of the accumulated test: each parameter direction, else the modal subspace and each mode
+        Jh, groups = None, []
+        if directions is not None:
+            Jh, groups = directions.J, [[j] for j in range(directions.J.shape[1])]
+        elif modal is not None:
+            Jh = modal.J
+            groups = [list(range(Jh.shape[1]))] + [modal.columns(i) for i in range(modal.modes)]
+        accumulated = test == "accumulated" and Jh is not None
+        if test not in ("accumulated", "window"):
+            raise ConfigError(f"test must be accumulated or window, got {test!r}", field="test")
+
+        held: dict[str, list[np.ndarray]] = {"omnibus": [], "glr": [], "z": [], "w": []}
         for k in (0, 1):
-            fit, test = folds[k], folds[1 - k]
+            fit, test_idx = folds[k], folds[1 - k]
             mu_k, C_k, _ = shrunk_covariance(X[fit], len(fit) / run)
             P_k = np.linalg.inv(C_k)
-            E = X[test] - mu_k
+            E = X[test_idx] - mu_k
             # split held-out windows into their contiguous runs (segments)
             held["omnibus"].append(np.einsum("ij,jk,ik->i", E, P_k, E))
-            if directions is not None:
+            if accumulated:
+                held["w"].append(E @ whitening(Jh, P_k, groups))
+            elif directions is not None:
                 PJ = P_k @ directions.J
                 info = np.einsum("dq,dq->q", directions.J, PJ)
                 a = E @ PJ
                 held["glr"].append((a * a / info).max(axis=1))
                 held["z"].append(a / np.sqrt(info))
         windows_per_hour = 3600.0 / cfg.hop_s
-        shares = {"omnibus": 0.25, "glr": 0.5, "cusum": 0.25} if directions is not None else \
-            {"omnibus": 0.5, "cusum": 0.5}
+        if accumulated:
+            shares = {"omnibus": 0.2, "accumulated": 0.8}
+        else:
+            shares = {"omnibus": 0.25, "glr": 0.5, "cusum": 0.25} if directions is not None else \
+                {"omnibus": 0.5, "cusum": 0.5}
         thresholds: dict[str, Any] = {"false_alarms_per_hour": float(false_alarms_per_hour),
                                       "windows_per_hour": windows_per_hour,
                                       "method": "cross-fitted: two contiguous folds, statistics of each fold "
@@ -284,7 +271,18 @@ class Signature:
                                        windows_per_hour=windows_per_hour, run=run)
             info["share"] = shares[name]
             thresholds["tests"][name] = info
-        if directions is not None:
+        if accumulated:
+            W = whitening(Jh, P, groups)
+            info = calibrate_accumulated(
+                make_feature=make, segments=segs, nominal_w=[(f - mu) @ W for f in feats], held_out_w=held["w"],
+                mean=mu, W=W, groups=groups, hop_s=cfg.hop_s, rate_hz=cfg.rate_hz,
+                alarms_per_hour=shares["accumulated"] * false_alarms_per_hour, run=run,
+                surrogate_hours=surrogate_hours, basis="directions" if directions is not None else "modal")
+            info.update(share=shares["accumulated"], basis="directions" if directions is not None else "modal")
+            thresholds["tests"]["accumulated"] = info
+            thresholds["method"] += ("; the accumulated GLR also on surrogate nominal hours (phase-randomised, "
+                                     "with the nominal mean's error added)")
+        elif directions is not None:
             # two-sided CUSUM per direction on the standardised projections, scaled by their held-out spread
             zs = np.vstack(held["z"])
             scale = np.maximum(zs.std(axis=0), 1e-6)
@@ -306,14 +304,22 @@ class Signature:
                                         windows_per_hour=windows_per_hour, run=run)
             cinfo.update(share=shares["cusum"], kind="omnibus", source="omnibus", center=center, spread=spread,
                          k=k)
-        cinfo["threshold"] = float(max(cinfo["threshold"], 3.0))
-        thresholds["tests"]["cusum"] = cinfo
+        if not accumulated:
+            cinfo["threshold"] = float(max(cinfo["threshold"], 3.0))
+            thresholds["tests"]["cusum"] = cinfo
 
         diagnostics: dict[str, Any] = {}
+        if modal_note:
+            diagnostics["modal"] = modal_note
         if directions is not None:
-            h = thresholds["tests"]["glr"]["threshold"]
+            if accumulated:  # one window's share of the accumulated test: its length-1 χ²(1) quantile
+                h = float(_st.chi2.isf(np.exp(-thresholds["tests"]["accumulated"]["threshold"]), 1))
+            else:
+                h = thresholds["tests"]["glr"]["threshold"]
             diagnostics["detectability"] = detectability(directions, P, h)
             diagnostics["isolability"] = isolability(directions, P)
+        if accumulated:
+            diagnostics.update(power_diagnostics(cfg, thresholds["tests"]["accumulated"], W, directions, modal))
         from svfdi_stream import __version__
 
         stats = {"mean": mu.tolist(), "covariance": C.tolist(), "shrinkage": lam, "windows": int(n),
@@ -321,7 +327,7 @@ class Signature:
         provenance = {"sources": list(sources), "package_version": __version__,
                       "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
                       "nominal_samples": int(sum(s.shape[0] for s in segs)), "command": command}
-        return cls(cfg, tuple(channels), reference, stats, thresholds, directions, diagnostics, provenance)
+        return cls(cfg, tuple(channels), reference, stats, thresholds, directions, diagnostics, provenance, modal)
 
     # ------------------------------------------------------------------ files
     def to_json(self) -> dict[str, Any]:
@@ -329,6 +335,7 @@ class Signature:
                 "channels": list(self.channels), "reference": {k: _arr(v) for k, v in self.reference.items()},
                 "stats": self.stats, "thresholds": self.thresholds,
                 "directions": None if self.directions is None else self.directions.to_json(),
+                "modal": None if self.modal is None else self.modal.to_json(),
                 "diagnostics": self.diagnostics, "provenance": self.provenance}
 
     def dumps(self) -> str:
@@ -374,9 +381,10 @@ class Signature:
         try:
             cfg = Config.from_json(doc["config"])
             dirs = None if doc.get("directions") is None else Directions.from_json(doc["directions"])
+            modal = None if doc.get("modal") is None else ModalDirections.from_json(doc["modal"])
             sig = cls(cfg, tuple(doc["channels"]), dict(doc["reference"]), dict(doc["stats"]),
                       dict(doc["thresholds"]), dirs, dict(doc.get("diagnostics", {})),
-                      dict(doc.get("provenance", {})))
+                      dict(doc.get("provenance", {})), modal)
             sig.make_feature()
             d = len(sig.stats["mean"])
             if np.asarray(sig.stats["covariance"]).shape != (d, d):
@@ -399,6 +407,20 @@ class Signature:
             lines.append("not reliably detectable (one window, up to 20 %): " + (", ".join(bad) or "none"))
             pairs = self.diagnostics["isolability"]["not_isolable"]
             lines.append("cannot be told apart: " + (", ".join(f"{a}~{b}" for a, b, _ in pairs) or "none"))
+        if self.modal is not None:
+            lines.append("modal directions (model-free): " + ", ".join(
+                f"mode {i + 1} {f:.3g} Hz ζ {z:.2%}" for i, (f, z) in
+                enumerate(zip(self.modal.frequency_hz, self.modal.damping_ratio, strict=True))))
+        elif "modal" in self.diagnostics:
+            lines.append(self.diagnostics["modal"])
+        power = self.diagnostics.get("power", {})
+        ttd = power.get("time_to_detect_s", {})
+        per = ttd.get("per_parameter") or ttd.get("per_mode") or {}
+        if per:
+            what = f"{ttd['drift']:.0%} drift" if "drift" in ttd else f"{ttd['frequency_shift']:.0%} frequency shift"
+            lines.append(f"time to detect a {what} (about): " + ", ".join(
+                f"{k} {'> max' if v is None else f'{v:.0f} s'}" for k, v in per.items()))
+        lines += [f"warning: {w}" for w in power.get("warnings", [])]
         return "\n".join(lines)
 
 

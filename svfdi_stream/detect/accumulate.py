@@ -1,0 +1,215 @@
+"""A GLR on the residual accumulated since a candidate onset: power from every window since a change.
+
+One window's feature is too noisy for a small change (a 5 % spring drop moves the natural frequencies by
+well under 1 %); the evidence since the change starts grows with its duration. Per window the monitor
+projects the deviation e = x - μ onto the fault hypotheses: hypothesis h is a basis J_h (d × k_h) of fault
+directions (one parameter: k = 1; the modal subspace: one column per mode frequency and per mode damping;
+one mode: its two columns), and w_h = R_h⁻ᵀ J_hᵀ P e with R_hᵀ R_h = J_hᵀ P J_h, so that w_h has identity
+covariance in one nominal window; it is clipped per component to ±6 nominal standard deviations (±3 for the heavier-tailed
+modal projections), a Huber-type guard: one window whose subspace a weakly excited mode tilts must not
+look like minutes of evidence, while a persistent shift of a few standard deviations passes. Over the last
+ℓ windows (ℓ from a geometric set of candidate lengths, 1 window to ~10 min) the mean w̄_h(ℓ) has, per component c, the variance
+
+    v_c(ℓ) = γ_c(ℓ) / ℓ + b_c,     γ_c(ℓ) = Σ_(|k|<ℓ) (1 - |k|/ℓ) ρ_c(k)
+
+where ρ_c is the autocovariance of w_c over windows (overlapping windows are strongly correlated) and
+b_c = γ_c(ℓ_max) / N the variance of the nominal mean fitted on N windows (the mean is estimated, so a
+long accumulation meets its error). The GLR of a change along h since ℓ windows ago is
+g_h(ℓ) = Σ_(c∈h) w̄_c(ℓ)² / v_c(ℓ), χ²(k_h) under the nominal law; the statistic of a window is the largest
+evidence s = -ln P(χ²(k_h) ≥ g_h(ℓ)) over hypotheses and lengths, so hypotheses of different dimension
+compete on one scale. The ℓ that wins gives the onset estimate (the end of the window ℓ windows back).
+
+The threshold of s is calibrated on held-out nominal windows and on long surrogate nominal data (see
+:mod:`svfdi_stream.detect.surrogate`), because its tail at 1 false alarm per 24 h lies far beyond what one
+hour of nominal data shows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats as _st
+from scipy.fft import irfft, next_fast_len, rfft
+
+from svfdi_stream.errors import ConfigError
+
+__all__ = ["AccumulatedGLR", "candidate_lengths", "long_run_variance", "whitening"]
+
+LENGTHS_S = (10.0, 20.0, 40.0, 60.0, 90.0, 130.0, 180.0, 250.0, 350.0, 480.0, 600.0)
+
+
+def candidate_lengths(hop_s: float, max_s: float = LENGTHS_S[-1]) -> np.ndarray:
+    """Candidate accumulation lengths in windows: 1 window and ~10 s ... ``max_s`` at this hop."""
+    ls = {1} | {max(1, int(round(d / hop_s))) for d in LENGTHS_S if d <= max_s}
+    return np.array(sorted(ls), np.int64)
+
+
+def whitening(J: np.ndarray, precision: np.ndarray, groups: list[list[int]]) -> np.ndarray:
+    """W (d × c): w = e @ W stacks every group's whitened projections R_h⁻ᵀ J_hᵀ P e."""
+    cols = []
+    for g in groups:
+        Jh = J[:, g]
+        G = Jh.T @ precision @ Jh
+        G = 0.5 * (G + G.T) + 1e-12 * np.trace(G) / len(g) * np.eye(len(g))
+        R = np.linalg.cholesky(G).T  # G = Rᵀ R
+        cols.append(np.linalg.solve(R.T, (precision @ Jh).T).T)  # P J_h R⁻¹
+    return np.hstack(cols)
+
+
+def long_run_variance(seqs: list[np.ndarray], lengths: np.ndarray) -> np.ndarray:
+    """γ_c(ℓ) for each length ℓ and component c, (M, c), from nominal sequences (n_i, c) of w."""
+    lmax = int(lengths.max())
+    c = seqs[0].shape[1]
+    num = np.zeros((lmax, c))
+    cnt = np.zeros(lmax)
+    for s in seqs:
+        n = s.shape[0]
+        if n < 2:
+            continue
+        x = s - 0.0  # the nominal mean of w is 0 by construction
+        nfft = next_fast_len(2 * n)
+        F = rfft(x, n=nfft, axis=0)
+        ac = irfft(F * np.conj(F), n=nfft, axis=0)[:min(n, lmax)]
+        num[:ac.shape[0]] += ac
+        cnt[:ac.shape[0]] += n - np.arange(ac.shape[0])
+    rho = num / np.maximum(cnt, 1)[:, None]
+    out = np.empty((len(lengths), c))
+    for i, ell in enumerate(lengths):
+        k = np.arange(1, ell)
+        out[i] = rho[0] + 2.0 * ((1.0 - k / ell)[:, None] * rho[1:ell]).sum(axis=0)
+    # a sum's variance cannot fall below a fraction of one window's (noisy long lags)
+    return np.maximum(out, 0.05 * rho[0][None, :])
+
+
+class AccumulatedGLR:
+    """The accumulated GLR over candidate onsets (see the module docstring).
+
+    Parameters
+    ----------
+    groups : list of lists of component indices of w, one per hypothesis
+    lengths : (M,) candidate lengths in windows
+    lrv : (M, c) γ_c(ℓ), see :func:`long_run_variance`
+    bias_var : (c,) b_c
+    clip : (c,) the clip level of each component (default: none)
+
+    ``update(w)`` takes (n, c) and returns the evidence s per window; ``last_length`` (n,) and
+    ``last_group`` (n,) say which length and hypothesis won (length 0: no window yet).
+    """
+
+    def __init__(self, *, groups: list[list[int]], lengths: np.ndarray, lrv: np.ndarray,
+                 bias_var: np.ndarray, clip: np.ndarray | None = None) -> None:
+        self.lengths = np.asarray(lengths, np.int64)
+        self.lrv = np.asarray(lrv, float)
+        self.bias_var = np.asarray(bias_var, float)
+        self.groups = [list(map(int, g)) for g in groups]
+        c = self.lrv.shape[1] if self.lrv.ndim == 2 else -1
+        if self.lrv.shape != (len(self.lengths), c) or self.bias_var.shape != (c,) or not self.groups:
+            raise ConfigError("accumulated GLR: lengths, variances and groups do not match", field="accumulated")
+        if any(i < 0 or i >= c for g in self.groups for i in g) or np.any(self.lengths < 1):
+            raise ConfigError("accumulated GLR: a group names a component that does not exist",
+                              field="accumulated")
+        self.clip = np.full(c, np.inf) if clip is None else np.asarray(clip, float).reshape(c)
+        self._var = self.lrv / self.lengths[:, None] + self.bias_var[None, :]  # (M, c)
+        self.reset()
+
+    @property
+    def components(self) -> int:
+        return self.lrv.shape[1]
+
+    def reset(self) -> None:
+        """Forget the accumulated windows (after a gap: windows restart from new samples)."""
+        self._hist = np.zeros((int(self.lengths.max()) + 1, self.components))  # cumulative sums, last row newest
+        self._count = 0
+        self.last_length = np.empty(0, np.int64)
+        self.last_group = np.empty(0, np.int64)
+
+    def update(self, w: np.ndarray) -> np.ndarray:
+        w = np.clip(np.asarray(w, float).reshape(-1, self.components), -self.clip, self.clip)
+        n = w.shape[0]
+        H = self._hist.shape[0]
+        S = np.vstack([self._hist, self._hist[-1] + np.cumsum(w, axis=0)])  # (H + n, c)
+        seen = self._count + 1 + np.arange(n)  # windows since reset, including this one
+        best = np.full(n, -np.inf)
+        best_len = np.zeros(n, np.int64)
+        best_grp = np.zeros(n, np.int64)
+        for i, ell in enumerate(self.lengths):
+            m = (S[H:] - S[H - ell:H - ell + n]) / ell  # (n, c) mean of the last ℓ windows
+            g2 = m * m / self._var[i]
+            ok = seen >= ell
+            for j, grp in enumerate(self.groups):
+                g = g2[:, grp].sum(axis=1)
+                s = -_st.chi2.logsf(g, len(grp))
+                s = np.where(ok, s, -np.inf)
+                better = s > best
+                best = np.where(better, s, best)
+                best_len = np.where(better, ell, best_len)
+                best_grp = np.where(better, j, best_grp)
+        self._hist = S[-H:].copy()
+        self._count += n
+        self.last_length, self.last_group = best_len, best_grp
+        return np.where(np.isfinite(best), best, 0.0)
+
+    def to_json(self) -> dict:
+        return {"groups": self.groups, "lengths": self.lengths.tolist(), "lrv": self.lrv.tolist(),
+                "bias_var": self.bias_var.tolist(), "clip": self.clip.tolist()}
+
+    @staticmethod
+    def from_json(d: dict) -> AccumulatedGLR:
+        return AccumulatedGLR(groups=d["groups"], lengths=np.asarray(d["lengths"], np.int64),
+                              lrv=np.asarray(d["lrv"], float), bias_var=np.asarray(d["bias_var"], float),
+                              clip=None if d.get("clip") is None else np.asarray(d["clip"], float))
+
+
+def detection_time(acc: AccumulatedGLR, shift_w: np.ndarray, threshold: float, *, hop_s: float,
+                   window_s: float) -> float | None:
+    """About how long after an abrupt change the accumulated GLR reaches ``threshold`` half the time.
+
+    ``shift_w`` (c,) is the change of the whitened projections per window. A hypothesis h of k components
+    at length ℓ has the noncentrality λ = Σ_(c∈h) shift_c² / v_c(ℓ); it is taken to reach the threshold when
+    λ + k (the mean of the noncentral χ²) reaches the χ²(k) quantile of the threshold. The time counts
+    one full window after the change plus ℓ - 1 hops (windows that cover the change only in part add
+    power too, so real delays are often a little shorter); None when no candidate length reaches it.
+    """
+    shift = np.asarray(shift_w, float)
+    for i, ell in enumerate(acc.lengths):
+        for grp in acc.groups:
+            lam = float(np.sum(shift[grp] ** 2 / acc._var[i, grp]))
+            if lam + len(grp) >= _st.chi2.isf(np.exp(-threshold), len(grp)):
+                return float(window_s + (ell - 1) * hop_s)
+    return None
+
+
+def power_diagnostics(cfg, info: dict, W: np.ndarray, directions, modal, *, drift: float = 0.05,
+                      frequency_shift: float = 0.01, warn_s: float = 300.0) -> dict:
+    """How long the accumulated test needs for a ``drift`` of each parameter (or a ``frequency_shift`` of
+    each mode when there are only modal directions), and warnings with what would help when it is long."""
+    acc = AccumulatedGLR.from_json(info["test"])
+    h = float(info["threshold"])
+    kw = {"hop_s": cfg.hop_s, "window_s": cfg.window_s}
+    out: dict = {"criterion": f"accumulated GLR reaches its threshold about half the time, abrupt change, "
+                              f"one window + hops (at most {acc.lengths.max() * cfg.hop_s:.0f} s accumulated)"}
+    slow = []
+    if directions is not None:
+        times = {}
+        for j, name in enumerate(directions.parameters):
+            t = detection_time(acc, drift * directions.J[:, j] @ W, h, **kw)
+            times[name] = t
+            if t is None or t > warn_s:
+                slow.append((f"a {drift:.0%} change of {name}", t))
+        out["time_to_detect_s"] = {"drift": drift, "per_parameter": times}
+    elif modal is not None:
+        times = {}
+        for i in range(modal.modes):
+            t = detection_time(acc, frequency_shift * modal.J[:, modal.columns(i)[0]] @ W, h, **kw)
+            times[f"mode {i + 1}"] = t
+            if t is None or t > warn_s:
+                slow.append((f"a {frequency_shift:.0%} shift of mode {i + 1} ({modal.frequency_hz[i]:.3g} Hz)", t))
+        out["time_to_detect_s"] = {"frequency_shift": frequency_shift, "per_mode": times}
+    warnings = []
+    for what, t in slow:
+        when = f"about {t:.0f} s" if t is not None else f"longer than {acc.lengths.max() * cfg.hop_s + cfg.window_s:.0f} s"
+        warnings.append(f"{what} would take {when} to detect (more than {warn_s:.0f} s): more nominal data "
+                        "(a long accumulation meets the error of the nominal mean), more sensors"
+                        + (", or a model / labelled recordings (--model, --fault-recording)" if directions is None
+                           else "") + " would help")
+    out["warnings"] = warnings
+    return {"power": out}

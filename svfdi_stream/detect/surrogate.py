@@ -1,0 +1,49 @@
+"""Surrogate nominal data: many hours that share the nominal recording's second-order statistics.
+
+A linear plant under stationary ambient excitation gives a Gaussian output whose law is fixed by its
+cross-spectral matrix; the features of this package are functions of output correlations only. A
+multichannel phase-randomised surrogate (Prichard & Theiler 1994: the Fourier transform of each nominal
+segment, every frequency turned by a random phase common to all channels, transformed back) keeps every
+channel's power spectrum and every cross-spectrum of the segment exactly and draws new phases, i.e. a new
+realisation of a Gaussian process with the nominal spectrum. Running the monitor over tens of such hours
+shows the tail of a statistic at rates one hour of data cannot (1 false alarm per 24 h).
+
+What a surrogate does not hold: the error of the nominal mean learned from the recording (a surrogate's
+features have the recording's mean almost exactly; the calibration adds that error explicitly, see
+:mod:`svfdi_stream.detect.accumulate`), non-Gaussian or non-stationary behaviour of the real plant.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+
+import numpy as np
+from scipy.fft import irfft, rfft
+
+__all__ = ["phase_surrogates"]
+
+
+def phase_surrogates(segments: Sequence[np.ndarray], *, samples: int, seed: int) -> Iterator[np.ndarray]:
+    """Surrogates of the nominal ``segments`` (n_i × p), cycling through them, until ``samples`` in total.
+
+    >>> rng = np.random.default_rng(0); y = rng.standard_normal((1000, 2)) @ [[1, 0.5], [0, 1]]
+    >>> s = next(phase_surrogates([y], samples=1000, seed=1))
+    >>> bool(np.allclose(np.abs(np.fft.rfft(s - s.mean(0), axis=0)), np.abs(np.fft.rfft(y - y.mean(0), axis=0))))
+    True
+    """
+    rng = np.random.default_rng(seed)
+    spectra = []
+    for y in segments:
+        y = np.asarray(y, float)
+        mean = y.mean(axis=0)
+        spectra.append((rfft(y - mean, axis=0), mean, y.shape[0]))
+    done, i = 0, 0
+    while done < samples and spectra:
+        F, mean, n = spectra[i % len(spectra)]
+        phase = np.exp(2j * np.pi * rng.random(F.shape[0]))
+        phase[0] = 1.0
+        if n % 2 == 0:
+            phase[-1] = 1.0  # the Nyquist bin stays real
+        yield irfft(F * phase[:, None], n=n, axis=0) + mean
+        done += n
+        i += 1
