@@ -45,6 +45,7 @@ from distributed import Client, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from svfdi_stream.errors import ConfigError, SvfdiError
+from svfdi_stream.io import safe_output
 
 #: Times a task that raised an unexpected exception is run again (``retries=`` of ``Client.submit``).
 DEFAULT_RETRIES = 1
@@ -151,7 +152,7 @@ def _replay_task(path: str, signature: Any, output: str | None, topic: str | Non
     partial = None
     if output is not None:
         os.makedirs(os.path.dirname(output) or ".", exist_ok=True)
-        partial = f"{output}.{uuid.uuid4().hex[:8]}.partial"
+        partial = safe_output.partial_name(output)
     try:
         try:
             result = replay(path, signature, topic=topic, output=partial)
@@ -256,6 +257,7 @@ def replay_many(
     retries: int = DEFAULT_RETRIES,
     replay: Callable[..., Any] | None = None,
     on_result: Callable[[dict[str, Any]], None] | None = None,
+    force: bool = False,
 ) -> dict[str, Any]:
     """Replay every recording in ``paths`` on a Dask cluster; the report in input order.
 
@@ -272,6 +274,7 @@ def replay_many(
     replay : the replay function, ``replay(path, signature, topic=, output=) -> ReplayResult``; default
         :func:`~svfdi_stream.replay.replay_file` (another one must be importable by the workers)
     on_result : called in the client with each entry as it finishes (progress)
+    force : replace existing files in ``outdir`` that svfdi-stream did not write (see :mod:`.io.safe_output`)
 
     Returns
     -------
@@ -289,10 +292,12 @@ def replay_many(
     outputs: list[str | None] = [None] * len(paths)
     if outdir is not None:
         outputs = list(output_names(paths, os.path.abspath(outdir)))
-        inputs = {os.path.realpath(p) for p in paths}
-        for out in outputs:
-            if os.path.realpath(out) in inputs:
-                raise ConfigError(f"output {out} would overwrite an input recording", field="-o")
+        with contextlib.suppress(OSError):  # a folder that cannot be made is reported by the check
+            os.makedirs(outdir, exist_ok=True)
+        # each output: not an input, not a file of somebody else's unless forced (see io.safe_output)
+        safe_output.claim({"-o": outputs}, {"REC.mcap": paths, "--signature": signature_path
+                                            if isinstance(signature_path, str | os.PathLike) else None},
+                          force=force)
     entries: list[dict[str, Any] | None] = [None] * len(paths)
     interrupted = False
     if scheduler is None and workers is None:  # a replay keeps one core busy

@@ -223,7 +223,7 @@ def test_logger_stopped_mid_record_then_restarted_on_a_new_file(case, tmp_path, 
 
     def restart() -> None:
         deadline = time.monotonic() + 60
-        while not out.exists() and time.monotonic() < deadline:
+        while not list(tmp_path.glob("out.mcap.*.partial")) and time.monotonic() < deadline:  # output opened
             time.sleep(0.02)  # the monitor has read what is complete and waits at the half record
         time.sleep(0.1)
         d = np.load(case["npz"])

@@ -210,7 +210,8 @@ def test_interrupted_realtime_replay_finishes_its_output(tmp_path, sig):
                              "--realtime", "--speed", "40", "--json", "-o", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while not out.exists() and time.monotonic() < deadline:  # the output opens once the replay runs
+    # the output opens (under its temporary name, renamed when finished) once the replay runs
+    while not list(tmp_path.glob("out.mcap.*.partial")) and time.monotonic() < deadline:
         time.sleep(0.1)
     time.sleep(2.0)
     proc.send_signal(sig)

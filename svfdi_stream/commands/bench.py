@@ -15,6 +15,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--json", action="store_true", help="print the report as one JSON object")
     parser.add_argument("-o", "--output", metavar="FILE", help="also write the JSON report to FILE")
+    parser.add_argument("--force", action="store_true",
+                        help="replace FILE even if it exists and is not a report of svfdi bench")
     parser.add_argument("--workload", action="append", metavar="NAME",
                         help="only this workload (W1, W2, W3); repeatable (default: all)")  # fmt: skip
 
@@ -23,17 +25,10 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from svfdi_stream.engine import bench
-    from svfdi_stream.errors import ConfigError
+    from svfdi_stream.io import safe_output
 
-    out_path = None
-    if args.output:
-        out_path = Path(args.output)
-        if out_path.is_dir() or not out_path.resolve().parent.is_dir():
-            raise ConfigError(
-                "cannot write the report there (a directory, or its folder does not exist)",
-                file=str(out_path),
-                field="--output",
-            )
+    targets = {"--output": args.output}
+    safe_output.claim(targets, {}, force=args.force)
     runs = bench.plan(quick=args.quick, workloads=args.workload)
 
     def progress(res: dict) -> None:
@@ -47,8 +42,9 @@ def run(args: argparse.Namespace) -> int:
     report = bench.run_suite(runs, quick=args.quick, progress=progress)
     report["quick"] = bool(args.quick)
     text = json.dumps(report, indent=1)
-    if out_path is not None:
-        out_path.write_text(text + "\n", encoding="utf-8")
+    if args.output:
+        with safe_output.outputs(targets, {}, force=args.force) as temps:
+            Path(temps["--output"]).write_text(text + "\n", encoding="utf-8")
     if args.json:
         print(text)
     else:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import os
 import re
 import sys
 from typing import Any
@@ -26,6 +27,8 @@ _FAULT_REC = re.compile(r"^(?P<param>[A-Za-z_]\w*)=(?P<drift>[+-]?(?:\d+(?:\.\d*
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("nominal", nargs="+", metavar="NOMINAL.mcap", help="nominal recordings")
     parser.add_argument("-o", "--output", required=True, metavar="SIG.json", help="signature file to write")
+    parser.add_argument("--force", action="store_true",
+                        help="replace SIG.json even if it exists and was not written by svfdi-stream")
     parser.add_argument("--topic", metavar="T", help="input topic (found automatically when only one fits)")
     parser.add_argument("--field", metavar="F", help="which field holds the samples (see svfdi replay)")
     parser.add_argument("--channels", metavar="A,B,...", type=parse_channels, dest="names",
@@ -126,6 +129,11 @@ def run(args: argparse.Namespace) -> int:
     if args.model and args.fault_recording:
         raise ConfigError("give fault directions from --model or from --fault-recording, not both", field="--model")
     labelled = [parse_fault_recording(t) for t in args.fault_recording]
+    from svfdi_stream.io import safe_output
+
+    inputs = {"NOMINAL.mcap": args.nominal, "--fault-recording": [p for _, _, p in labelled],
+              "--model": args.model if args.model and os.path.isfile(args.model) else None}
+    safe_output.claim({"-o": args.output}, inputs, force=args.force)
 
     channels: tuple[str, ...] | None = None
     period_ns = None
@@ -178,7 +186,8 @@ def run(args: argparse.Namespace) -> int:
                           normalise=args.normalise, false_alarms_per_hour=far, model=model,
                           model_options=model_options, fault_recordings=fault_recordings, sources=sources,
                           command=command)
-    sig.save(args.output)
+    with safe_output.outputs({"-o": args.output}, inputs, force=args.force) as tmp:
+        sig.save(tmp["-o"])
     print(f"signature {args.output}: {len(nominal)} nominal segments, {sig.stats['windows']} windows "
           f"({sig.stats['effective_windows']:.0f} effective), channels {', '.join(channels)} at {rate_hz:g} Hz")
     print(sig.describe())

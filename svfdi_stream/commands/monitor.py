@@ -24,7 +24,13 @@ import json
 import sys
 from typing import Any
 
-from svfdi_stream.commands.replay import add_common_monitor_arguments, add_rerun_options, format_summary
+from svfdi_stream.commands.replay import (
+    add_common_monitor_arguments,
+    add_rerun_options,
+    format_summary,
+    output_targets,
+    with_outputs,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -112,6 +118,16 @@ def _open_source(args: argparse.Namespace, on_idle: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from svfdi_stream.io import safe_output
+
+    # no output may be the source (stdin included, when it is a file) or the signature; outputs record
+    # how the run ended and are renamed into place on every exit path
+    inputs = {"SOURCE": args.source, "--signature": args.signature}
+    with safe_output.outputs(output_targets(args), inputs, force=args.force, keep_unfinished=True) as temps:
+        return _run(with_outputs(args, temps))
+
+
+def _run(args: argparse.Namespace) -> int:
     from svfdi_stream import replay as rp
     from svfdi_stream.errors import ConfigError, SvfdiError
     from svfdi_stream.io.live import LiveSourceError
@@ -239,7 +255,7 @@ def _make_sinks(args: argparse.Namespace, signature: Any, monitor: Any, recordin
                   "Foxglove WebSocket)", file=sys.stderr, flush=True)
         rr = rerun_sink_from_args(args, channels=recording.channels, rank=monitor.rank,
                                   parameters=monitor.parameters, live=True,
-                                  feature_label=feature_label(monitor.config))
+                                  feature_label=feature_label(monitor.config), recording_name=args.rerun_name)
         if rr is not None:
             sinks.append(rr)
     except BaseException:

@@ -27,6 +27,8 @@ def add_common_monitor_arguments(parser: argparse.ArgumentParser) -> None:
                         help="channel names when the recording has none (Float64MultiArray without names)")
     parser.add_argument("-o", "--output", metavar="OUT.mcap",
                         help="write σ, statistic, threshold, alarms and foxglove.Log to this MCAP")
+    parser.add_argument("--force", action="store_true",
+                        help="replace an output file that exists and was not written by svfdi-stream")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
@@ -45,6 +47,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_rerun_options(parser)
 
 
+def output_targets(args: argparse.Namespace) -> dict[str, str | None]:
+    """The output files the options of ``replay`` / ``monitor`` ask for, by option."""
+    return {"-o": args.output, "--rerun-save": getattr(args, "rerun_save", None)}
+
+
+def with_outputs(args: argparse.Namespace, temps: dict[str, str | None]) -> argparse.Namespace:
+    """A copy of ``args`` writing to the temporary names of :func:`safe_output.outputs`; ``rerun_name``
+    keeps the Rerun recording named after the final file."""
+    from pathlib import Path
+
+    final = getattr(args, "rerun_save", None)
+    return argparse.Namespace(**{**vars(args), "output": temps["-o"], "rerun_save": temps["--rerun-save"],
+                                 "rerun_name": Path(final).stem if final else None})
+
+
 def format_summary(summary: dict[str, Any]) -> str:
     """A few human lines: samples, windows, and each alarm with its best hypotheses."""
     lines = [f"{summary.get('recording', '')}: {summary['samples']} samples, {summary['windows']} windows, "
@@ -61,23 +78,30 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from svfdi_stream.detect.signature import Signature
     from svfdi_stream.errors import ConfigError
+    from svfdi_stream.io import safe_output
     from svfdi_stream.replay import replay_file
     from svfdi_stream.sinks.rerun import feature_label, sink_from_args
-    from svfdi_stream.detect.signature import Signature
 
     if args.speed <= 0:
         raise ConfigError(f"--speed must be positive, got {args.speed}", field="--speed")
+    inputs = {"REC.mcap": args.recording, "--signature": args.signature}
+    safe_output.claim(output_targets(args), inputs, force=args.force)
     signature = Signature.load(args.signature)
 
-    def rerun_sink(monitor: Any, recording: Any) -> Any:
-        return sink_from_args(args, channels=recording.channels, rank=monitor.rank,
-                              parameters=monitor.parameters, live=args.realtime,
-                              feature_label=feature_label(monitor.config))
+    # outputs record how the run ended: renamed into place on every exit path
+    with safe_output.outputs(output_targets(args), inputs, force=args.force, keep_unfinished=True) as temps:
+        opts = with_outputs(args, temps)
 
-    result = replay_file(args.recording, signature, topic=args.topic, field=args.field, channels=args.channels,
-                         output=args.output, extra_sinks=[rerun_sink],
-                         realtime=args.realtime, speed=args.speed, show_progress=True)
+        def rerun_sink(monitor: Any, recording: Any) -> Any:
+            return sink_from_args(opts, channels=recording.channels, rank=monitor.rank,
+                                  parameters=monitor.parameters, live=args.realtime,
+                                  feature_label=feature_label(monitor.config), recording_name=opts.rerun_name)
+
+        result = replay_file(args.recording, signature, topic=args.topic, field=args.field,
+                             channels=args.channels, output=opts.output, extra_sinks=[rerun_sink],
+                             realtime=args.realtime, speed=args.speed, show_progress=True)
     if args.json:
         print(json.dumps(result.summary))
     else:

@@ -17,6 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="worker processes of the local cluster (default one per core, at most one per recording)")
     parser.add_argument("-o", "--outdir", metavar="OUTDIR",
                         help="write each recording's output MCAP here (REC.replay.mcap)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace files in OUTDIR that exist and were not written by svfdi-stream")
     parser.add_argument("--topic", metavar="T", help="input topic (found automatically when only one fits)")
     parser.add_argument("--json", action="store_true",
                         help='print one JSON object {"recordings": [...]} in input order')
@@ -69,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
     with sigterm_as_interrupt():
         report = fleet.replay_many(args.recordings, args.signature, scheduler=args.scheduler, workers=args.workers,
-                                   outdir=args.outdir, topic=args.topic)
+                                   outdir=args.outdir, topic=args.topic, force=args.force)
     if args.json:
         print(json.dumps(report))
         for entry in fleet.failed(report):

@@ -29,6 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--topic", default="/plant/outputs", help="output topic (default /plant/outputs)")
     parser.add_argument("-o", "--output", required=True, metavar="OUT.mcap",
                         help="the recording, or - for an MCAP stream on stdout (e.g. into svfdi monitor -)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace OUT.mcap even if it exists and was not written by svfdi-stream")
     parser.add_argument("--json", action="store_true", help="print what was written as JSON")
     parser.add_argument("--realtime", action="store_true",
                         help="act as a live logger: write each message when its samples are due by the wall clock "
@@ -69,8 +71,11 @@ class _RealTime:
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
+
     from svfdi_stream import __version__
     from svfdi_stream.errors import ConfigError
+    from svfdi_stream.io import safe_output
     from svfdi_stream.models.plants import get_plant
     from svfdi_stream.models.simulate import parse_fault, simulate
 
@@ -78,6 +83,11 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("with -o - the recording goes to stdout: --json cannot go there too", field="--json")
     if not (args.speed > 0 and args.flush_s > 0):
         raise ConfigError("--speed and --flush-s must be positive", field="--speed" if args.speed <= 0 else "--flush-s")
+    # a live logger writes its file in place (a follower reads it as it grows); otherwise a temporary
+    # name renamed when complete, so an interrupted run leaves the old file
+    targets = {"-o": args.output}
+    inputs = {"--plant": args.plant if os.path.isfile(args.plant) else None}
+    safe_output.claim(targets, inputs, force=args.force)
     plant = get_plant(args.plant)
     fault = parse_fault(args.fault) if args.fault else None
     sim = simulate(plant, duration_s=args.duration, rate_hz=args.rate, excitation=args.excitation,
@@ -91,8 +101,6 @@ def run(args: argparse.Namespace) -> int:
     batch = 100
     wrap = None
     if args.realtime:
-        from svfdi_stream.io.output import signals_to_interrupt
-
         batch = max(1, round(sim.rate_hz / 10))  # a message per 0.1 s
         per_message = 1 if args.encoding.startswith("ros2") else batch
         span_ns = int(round((per_message - 1) * 1e9 / sim.rate_hz))
@@ -100,13 +108,17 @@ def run(args: argparse.Namespace) -> int:
         def wrap(w):
             return _RealTime(w, span_ns=span_ns, speed=args.speed, flush_ns=int(round(args.flush_s * 1e9)))
 
+    from svfdi_stream.io.output import signals_to_interrupt
+
     try:
-        with signals_to_interrupt() if args.realtime else contextlib.nullcontext():
+        written = contextlib.nullcontext(targets) if args.realtime else \
+            safe_output.outputs(targets, inputs, force=args.force)
+        with signals_to_interrupt(), written as tmp:
+            if out is not sys.stdout.buffer:
+                out = tmp["-o"]
             write_recording(out, sim.t_ns, sim.y, sim.channels, encoding=args.encoding, topic=args.topic,
                             metadata=metadata, batch_size=batch, wrap_writer=wrap)
     except BrokenPipeError:  # the reader of stdout went away: nothing more to say on it
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         print("svfdi simulate: stdout was closed by its reader; stopped", file=sys.stderr)
         return 0
