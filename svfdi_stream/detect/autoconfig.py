@@ -101,19 +101,26 @@ class Config:
 
 
 def _spectrum(segments: list[np.ndarray], rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
-    """Welch PSD averaged over segments and over standardised channels."""
-    acc, f = None, None
-    for y in segments:
-        z = (y - y.mean(0)) / np.where(y.std(0) > 0, y.std(0), 1.0)
-        n = min(z.shape[0], 4096)
-        if n < 16:
-            continue
-        f, P = signal.welch(z, fs=rate_hz, nperseg=n, axis=0)
-        P = P.mean(axis=1)
-        acc = P * z.shape[0] if acc is None else acc + P * z.shape[0]
-    if acc is None:
-        raise DataError("nominal data too short to configure windows (fewer than 16 samples)")
-    return f, acc
+    """Welch PSD averaged over segments (weighted by their length) and over standardised channels.
+
+    Every segment's PSD is taken on one frequency grid, that of the longest usable segment (up to 4096
+    points): a shorter segment uses its own length as the Welch segment, zero-padded to the common FFT
+    length (gappy recordings split into pieces of many different lengths).
+    """
+    usable = [y for y in segments if y.shape[0] >= 16]
+    if not usable:
+        longest = max((y.shape[0] for y in segments), default=0)
+        raise DataError(f"nominal data too short to configure windows: the longest gap-free piece has {longest} "
+                        "samples, at least 16 are needed")
+    nfft = min(max(y.shape[0] for y in usable), 4096)
+    acc, f = 0.0, None
+    for y in usable:
+        sd = y.std(0)
+        z = (y - y.mean(0)) / np.where(sd > 0, sd, 1.0)
+        n = min(z.shape[0], nfft)
+        f, P = signal.welch(z, fs=rate_hz, nperseg=n, nfft=nfft, axis=0)
+        acc = acc + P.mean(axis=1) * z.shape[0]
+    return f, np.asarray(acc)
 
 
 def _impulse_like(segments: list[np.ndarray]) -> tuple[bool, str]:
