@@ -177,6 +177,7 @@ def replay_file(
     realtime: bool = False,
     speed: float = 1.0,
     show_progress: bool = False,
+    max_gap_s: float | None = None,
 ) -> ReplayResult:
     """Replay one recording through a monitor built from ``signature`` (a Signature or a path to one).
 
@@ -191,6 +192,8 @@ def replay_file(
         called once the monitor exists (a sink that needs the rank or parameter names); closed here too
     realtime, speed : pace the replay by the recording's clock
     show_progress : a progress bar on stderr (only drawn when stderr is a terminal)
+    max_gap_s : longest run of dropped samples bridged by interpolation (default: a few periods, at most
+        an eighth of the signature's window; see :func:`~svfdi_stream.io.source.max_gap_limit`)
 
     Returns
     -------
@@ -206,6 +209,7 @@ def replay_file(
         signature = Signature.load(signature)
     recording = Recording(path, topic=topic, field=field, channels=channels)
     signature.check_channels(recording.channels, file=str(path))
+    apply_max_gap(recording, signature, max_gap_s)
     monitor = Monitor(signature)
 
     sinks: list[Sink] = []
@@ -244,8 +248,8 @@ def replay_file(
     finally:
         if progress is not None:
             progress.close()
-        close_sinks(sinks, status, detail)
-    summary = {"recording": str(path), "samples": int(state.samples)}
+        close_sinks(sinks, status, detail, timing=recording.timing())
+    summary = {"recording": str(path), "samples": int(state.samples), **recording.timing()}
     summary.update(monitor.summary(state.t_first_ns if state.t_first_ns is not None else 0))
     if error is not None:
         summary["error"] = str(error)
@@ -254,11 +258,20 @@ def replay_file(
     return ReplayResult(summary, error, interrupted, state.events)
 
 
-def close_sinks(sinks: Sequence[Sink], status: str = "completed", detail: str = "") -> None:
+def apply_max_gap(recording: Any, signature: Any, max_gap_s: float | None) -> None:
+    """Set the recording's bridging limit of dropped samples for this signature's window."""
+    from svfdi_stream.io.source import max_gap_limit
+
+    recording.set_max_gap(max_gap_limit(recording.period_ns, signature.config.window_s, max_gap_s))
+
+
+def close_sinks(sinks: Sequence[Sink], status: str = "completed", detail: str = "",
+                timing: dict[str, Any] | None = None) -> None:
     """Close every sink even if one fails, then re-raise the first failure.
 
     Output recordings also record how the run ended (``status``: completed, interrupted or failed, with a
-    ``detail`` line), so a reader can tell a finished file of a cut run from one of a whole run.
+    ``detail`` line), so a reader can tell a finished file of a cut run from one of a whole run, and what
+    the source did with the timing (``timing``: bridged samples and intervals, gaps, the limit).
     """
     from svfdi_stream.io.output import OutputRecording
 
@@ -266,7 +279,7 @@ def close_sinks(sinks: Sequence[Sink], status: str = "completed", detail: str = 
     for sink in sinks:
         try:
             if isinstance(sink, OutputRecording):
-                sink.close(status, detail)
+                sink.close(status, detail, extra=timing)
             else:
                 sink.close()
         except BaseException as exc:  # noqa: BLE001 - keep closing the others

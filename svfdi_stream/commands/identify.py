@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--order", type=int, metavar="N",
                         help="ERA model order (twice the number of modes); default chosen from the data")
     parser.add_argument("--json", action="store_true", help="print the modes as one JSON object")
+    from svfdi_stream.commands.replay import add_max_gap_argument
+
+    add_max_gap_argument(parser, "4 sample periods")
 
 
 def _longest_stretch(recording: Any) -> tuple[Any, Any, int, int]:
@@ -77,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.order is not None and args.order < 1:
         raise ConfigError(f"--order must be a positive integer, got {args.order}", field="--order")
-    recording = Recording(args.recording, topic=args.topic)
+    recording = Recording(args.recording, topic=args.topic, max_gap_s=args.max_gap)
     t_ns, y, total, gaps = _longest_stretch(recording)
     if recording.period_ns <= 0:
         raise DataError(f"too little data: {total} sample(s), no sample period", file=args.recording,
@@ -95,6 +98,10 @@ def run(args: argparse.Namespace) -> int:
     if gaps:
         doc["note"] = (f"{gaps} gap(s) in the stream: identified the longest gap-free stretch, "
                        f"{y.shape[0]} of {total} samples")
+    if recording.bridged_samples:
+        doc["bridged_samples"] = recording.bridged_samples
+        doc["note"] = ((doc.get("note", "") + "; ") if gaps else "") + (
+            f"{recording.bridged_samples} dropped samples bridged by interpolation")
     if args.json:
         print(json.dumps(doc))
     else:

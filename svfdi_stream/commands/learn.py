@@ -51,6 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --model: measurement SNR of the model runs (default 40)")
     parser.add_argument("--fault-recording", action="append", default=[], metavar="PARAM=DRIFT:REC.mcap",
                         help="labelled recording of a known drift (e.g. k3=-5%%:rec.mcap), repeatable")
+    from svfdi_stream.commands.replay import add_max_gap_argument
+
+    add_max_gap_argument(parser, "4 sample periods, at most an eighth of the chosen window")
 
 
 def parse_fault_recording(text: str) -> tuple[str, float, str]:
@@ -76,15 +79,16 @@ def _sha256(path: str) -> str:
 
 
 def read_segments(path: str, *, topic: str | None, field: str | None,
-                  channels: tuple[str, ...] | None, names: tuple[str, ...] | None = None
-                  ) -> tuple[Any, list, dict[str, Any]]:
-    """The recording, its gap-free finite segments and a provenance entry."""
+                  channels: tuple[str, ...] | None, names: tuple[str, ...] | None = None,
+                  max_gap_s: float | None = None) -> tuple[Any, list, dict[str, Any]]:
+    """The recording, its gap-free finite segments (dropped samples up to ``max_gap_s`` bridged) and a
+    provenance entry."""
     import numpy as np
 
     from svfdi_stream.errors import SignatureError
     from svfdi_stream.io.source import Recording, SampleBlock
 
-    rec = Recording(path, topic=topic, field=field, channels=names)
+    rec = Recording(path, topic=topic, field=field, channels=names, max_gap_s=max_gap_s)
     if channels is not None and tuple(rec.channels) != channels:
         raise SignatureError(f"channels {', '.join(rec.channels)} differ from the first recording's "
                              f"{', '.join(channels)}", file=path, field="channels")
@@ -108,8 +112,43 @@ def read_segments(path: str, *, topic: str | None, field: str | None,
             segments.append([])
     segs = [np.concatenate(s) for s in segments if s and sum(len(b) for b in s) > 0]
     entry = {"file": path, "sha256": _sha256(path), "topic": rec.topic, "channels": list(rec.channels),
-             "samples": int(sum(len(s) for s in segs)), "segments": len(segs)}
+             "samples": int(sum(len(s) for s in segs)), "segments": len(segs), **rec.timing()}
     return rec, segs, entry
+
+
+def _read_all(args: argparse.Namespace, max_gap_s: float | None) -> tuple:
+    """Every nominal recording: channels, period, segments and provenance entries."""
+    from svfdi_stream.errors import DataError, SignatureError
+
+    channels: tuple[str, ...] | None = None
+    period_ns = None
+    nominal, sources = [], []
+    for path in args.nominal:
+        rec, segs, entry = read_segments(path, topic=args.topic, field=args.field, channels=channels,
+                                         names=args.names, max_gap_s=max_gap_s)
+        if channels is None:
+            channels, period_ns = tuple(rec.channels), rec.period_ns
+        elif rec.period_ns and period_ns and abs(rec.period_ns - period_ns) > 1e-3 * period_ns:
+            raise SignatureError(f"sample period {rec.period_ns} ns differs from the first recording's "
+                                 f"{period_ns} ns", file=path, field="period")
+        if not segs:
+            raise DataError("no samples on the topic", file=path, topic=rec.topic)
+        nominal += segs
+        sources.append(entry)
+    if not period_ns:
+        raise DataError("cannot tell the sample rate (a single sample?)", file=args.nominal[0])
+    return channels, period_ns, nominal, sources
+
+
+def timing_text(sources: list[dict[str, Any]], nominal: list) -> str:
+    """What the nominal recordings hold, for an error saying their timing cannot support a window."""
+    longest = max((len(s) for s in nominal), default=0)
+    period = sources[0]["period_s"] if sources else 0.0
+    gaps = sum(e.get("gaps", 0) for e in sources)
+    bridged = sum(e.get("bridged_samples", 0) for e in sources)
+    return (f"the longest gap-free stretch is {longest} samples ({longest * period:g} s at {period:g} s per "
+            f"sample; {gaps} gaps over the --max-gap of {sources[0]['max_gap_s']:g} s split the data, "
+            f"{bridged} dropped samples were bridged)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -127,30 +166,13 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("give fault directions from --model or from --fault-recording, not both", field="--model")
     labelled = [parse_fault_recording(t) for t in args.fault_recording]
 
-    channels: tuple[str, ...] | None = None
-    period_ns = None
-    nominal, sources = [], []
-    for path in args.nominal:
-        rec, segs, entry = read_segments(path, topic=args.topic, field=args.field, channels=channels,
-                                         names=args.names)
-        if channels is None:
-            channels, period_ns = tuple(rec.channels), rec.period_ns
-        elif rec.period_ns and period_ns and abs(rec.period_ns - period_ns) > 1e-3 * period_ns:
-            raise SignatureError(f"sample period {rec.period_ns} ns differs from the first recording's "
-                                 f"{period_ns} ns", file=path, field="period")
-        if not segs:
-            raise DataError("no samples on the topic", file=path, topic=rec.topic)
-        nominal += segs
-        sources.append(entry)
-    assert channels is not None
-    if not period_ns:
-        raise DataError("cannot tell the sample rate (a single sample?)", file=args.nominal[0])
+    channels, period_ns, nominal, sources = _read_all(args, args.max_gap)
     rate_hz = 1e9 / period_ns
 
     fault_recordings = []
     for param, drift, path in labelled:
         rec, segs, entry = read_segments(path, topic=args.topic, field=args.field, channels=channels,
-                                         names=args.names)
+                                         names=args.names, max_gap_s=args.max_gap)
         if not segs:
             raise DataError("no samples on the topic", file=path, topic=rec.topic)
         longest = max(segs, key=len)
@@ -173,11 +195,26 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--parameters needs --model", field="--parameters")
 
     command = "svfdi learn " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["learn"] else ""
-    sig = Signature.learn(nominal, rate_hz=rate_hz, channels=channels, feature=args.feature,
-                          decimate=args.decimate, rows=args.rows, cols=args.cols, rank=args.rank, hop=args.hop,
-                          normalise=args.normalise, false_alarms_per_hour=far, model=model,
-                          model_options=model_options, fault_recordings=fault_recordings, sources=sources,
-                          command=command)
+
+    def learn(nominal: list, sources: list) -> Any:
+        try:
+            return Signature.learn(nominal, rate_hz=rate_hz, channels=channels, feature=args.feature,
+                                   decimate=args.decimate, rows=args.rows, cols=args.cols, rank=args.rank,
+                                   hop=args.hop, normalise=args.normalise, false_alarms_per_hour=far, model=model,
+                                   model_options=model_options, fault_recordings=fault_recordings,
+                                   sources=sources, command=command)
+        except DataError as err:  # the data as a whole: say what the recordings hold
+            raise DataError(f"{err.message}; {timing_text(sources, nominal)}", file=", ".join(args.nominal),
+                            field=err.field) from None
+
+    sig = learn(nominal, sources)
+    from svfdi_stream.io.source import max_gap_limit
+
+    limit = max_gap_limit(period_ns, sig.config.window_s, args.max_gap)
+    if max(e["longest_bridged_s"] for e in sources) > limit + 1e-9:
+        # the default bridged more than an eighth of the chosen window: read again with that limit
+        channels, period_ns, nominal, sources = _read_all(args, limit)
+        sig = learn(nominal, sources)
     sig.save(args.output)
     print(f"signature {args.output}: {len(nominal)} nominal segments, {sig.stats['windows']} windows "
           f"({sig.stats['effective_windows']:.0f} effective), channels {', '.join(channels)} at {rate_hz:g} Hz")

@@ -150,6 +150,9 @@ def run(args: argparse.Namespace) -> int:
                            err, None)
         try:
             signature.check_channels(recording.channels, file=recording.path)
+            rp.apply_max_gap(recording, signature, args.max_gap)
+        except ConfigError:
+            raise
         except SvfdiError as err:
             return _report(args, {"recording": name, "samples": 0, **monitor.summary(0), "error": str(err)},
                            err, None)
@@ -176,9 +179,9 @@ def run(args: argparse.Namespace) -> int:
             rp.finish_monitor(monitor, sinks, state, on_event=printer)
         finally:
             rp.close_sinks(sinks, "interrupted" if interrupted else ("failed" if error else "completed"),
-                           str(error or ""))
+                           str(error or ""), timing=recording.timing())
 
-    summary: dict[str, Any] = {"recording": recording.path, "samples": int(state.samples)}
+    summary: dict[str, Any] = {"recording": recording.path, "samples": int(state.samples), **recording.timing()}
     summary.update(monitor.summary(state.t_first_ns if state.t_first_ns is not None else 0))
     if error is not None:
         summary["error"] = str(error)

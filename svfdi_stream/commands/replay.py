@@ -16,6 +16,13 @@ def parse_channels(text: str) -> tuple[str, ...]:
     return names
 
 
+def add_max_gap_argument(parser: argparse.ArgumentParser, default_text: str) -> None:
+    """``--max-gap S``: the longest run of dropped samples bridged by interpolation."""
+    parser.add_argument("--max-gap", type=float, metavar="S", default=None,
+                        help="longest interval of dropped samples bridged by interpolation (counted and reported); "
+                             f"longer gaps restart the windows (default {default_text})")
+
+
 def add_common_monitor_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``replay`` and ``monitor``."""
     parser.add_argument("--signature", required=True, metavar="SIG.json", help="the nominal signature")
@@ -28,6 +35,7 @@ def add_common_monitor_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", metavar="OUT.mcap",
                         help="write σ, statistic, threshold, alarms and foxglove.Log to this MCAP")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    add_max_gap_argument(parser, "4 sample periods, at most an eighth of the signature's window")
 
 
 def add_rerun_options(parser: argparse.ArgumentParser) -> None:
@@ -47,8 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def format_summary(summary: dict[str, Any]) -> str:
     """A few human lines: samples, windows, and each alarm with its best hypotheses."""
-    lines = [f"{summary.get('recording', '')}: {summary['samples']} samples, {summary['windows']} windows, "
-             f"{len(summary['alarms'])} alarm(s)"]
+    bridged = summary.get("bridged_samples") or 0
+    lines = [f"{summary.get('recording', '')}: {summary['samples']} samples"
+             + (f" ({bridged} dropped ones bridged in {summary.get('bridged_intervals', 0)} intervals)" if bridged
+                else "")
+             + f", {summary['windows']} windows, {len(summary['alarms'])} alarm(s)"]
     for alarm in summary["alarms"]:
         cleared = "still raised at the end" if alarm["cleared_s"] is None else f"cleared at {alarm['cleared_s']:.1f} s"
         onset = "" if alarm.get("onset_s") is None else f" (onset ~{alarm['onset_s']:.1f} s)"
@@ -77,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
 
     result = replay_file(args.recording, signature, topic=args.topic, field=args.field, channels=args.channels,
                          output=args.output, extra_sinks=[rerun_sink],
-                         realtime=args.realtime, speed=args.speed, show_progress=True)
+                         realtime=args.realtime, speed=args.speed, show_progress=True, max_gap_s=args.max_gap)
     if args.json:
         print(json.dumps(result.summary))
     else:

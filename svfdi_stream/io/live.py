@@ -283,6 +283,13 @@ class LiveRecording:
         self.channels = self._rec.channels
         self.period_ns = self._rec.period_ns
 
+    def set_max_gap(self, max_gap_s: float | None) -> None:
+        """The bridging limit of dropped samples (see :meth:`Recording.set_max_gap`)."""
+        self._rec.set_max_gap(max_gap_s)
+
+    def timing(self) -> dict:
+        return self._rec.timing()
+
     def blocks(self, block_size: int = DEFAULT_BLOCK_SIZE) -> Iterator[SampleBlock | StreamEvent]:
         """Items as they arrive; raises :class:`LiveSourceError` after the last complete data of a cut input."""
         try:

@@ -230,13 +230,15 @@ class OutputRecording:
         log = self._Log(timestamp=self._Timestamp(sec, nsec), level=level, message=text, name=name)
         self._writer.add_message(channel_id=self._ch_log, log_time=lt, publish_time=lt, data=log.encode())
 
-    def close(self, status: str = "completed", detail: str = "") -> None:
-        """Finish the file (idempotent). ``status`` is recorded in the ``svfdi.status`` metadata."""
+    def close(self, status: str = "completed", detail: str = "", extra: dict[str, Any] | None = None) -> None:
+        """Finish the file (idempotent). ``status`` is recorded in the ``svfdi.status`` metadata, with the
+        ``extra`` items (e.g. the source's bridged samples) as strings."""
         if self._finish.done:
             return
         self._finalizer.detach()
         self._finish({"status": status, "detail": detail, "samples": str(self.samples),
-                      "windows": str(self.windows), "alarm_events": str(self.alarms)})
+                      "windows": str(self.windows), "alarm_events": str(self.alarms),
+                      **{str(k): str(v) for k, v in (extra or {}).items()}})
 
     @property
     def closed(self) -> bool:

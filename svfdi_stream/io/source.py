@@ -5,13 +5,20 @@ the supported encodings), learns the channel names and the nominal sample period
 first messages, and then streams :class:`SampleBlock` objects ``(t_ns (n,) int64, y (n, p) float64)``
 with :class:`~svfdi_stream.results.StreamEvent` items in between:
 
-- ``gap``: an interval over 1.5 periods, time going backwards, or unreadable data in between; the
-  consumer restarts its windows there (nothing is interpolated);
+- ``gap``: an interval over ``max_gap_ns``, time going backwards, or unreadable data in between; the
+  consumer restarts its windows there;
 - ``warning``: duplicated time stamps (the later sample is dropped), intervals under half a period
-  (irregular sampling; kept), NaN/inf samples (kept: the engine handles them), empty messages (skipped).
+  (irregular sampling; kept), NaN/inf samples (kept: the engine handles them), empty messages (skipped),
+  and dropped samples bridged (below).
 
-Intervals within [0.5, 1.5] periods are accepted as jitter. Blocks hold at most ``block_size`` samples
-and the times inside a block strictly increase.
+Intervals within [0.5, 1.5] periods are accepted as jitter. An interval over 1.5 periods but at most
+``max_gap_ns`` (default :data:`DEFAULT_MAX_GAP_PERIODS` periods) is a logger's dropped samples: the
+``round(interval / period) - 1`` missing samples are *bridged*, linearly interpolated between the samples
+either side at evenly spaced times, so the windows go on as if they had been recorded; each bridged sample
+is counted (``bridged_samples``, ``bridged_intervals``) and every block that needed it carries a warning.
+Bridging depends only on the two samples around the interval, so it is the same however the stream is
+cut into messages or blocks. Blocks hold at most ``block_size`` samples and the times inside a block
+strictly increase.
 
 The data is read in file order by a non-seeking reader with every CRC checked (:mod:`.mcapfile`), so a
 damaged file gives every message before the damage; then :class:`RecordingError` names the file and the
@@ -27,15 +34,35 @@ from typing import IO
 
 import numpy as np
 
-from svfdi_stream.errors import RecordingError
+from svfdi_stream.errors import ConfigError, RecordingError
 from svfdi_stream.io import decode as _decode
 from svfdi_stream.io.mcapfile import ChannelInfo, Damage, McapFormatError, Messages, read_items, read_summary
 from svfdi_stream.results import StreamEvent
 
 DEFAULT_BLOCK_SIZE = 8192
-GAP_FACTOR = 1.5  # an interval above GAP_FACTOR periods is a gap
+GAP_FACTOR = 1.5  # an interval above GAP_FACTOR periods has dropped samples (bridged up to max_gap_ns)
+DEFAULT_MAX_GAP_PERIODS = 4  # default max_gap_ns: up to 3 missing samples in a row are bridged
 EARLY_FACTOR = 0.5  # an interval below EARLY_FACTOR periods is irregular sampling
+MAX_GAP_WINDOW_FRACTION = 0.125  # the default limit never exceeds this fraction of the window
 _PEEK_SAMPLES = 256
+
+
+def max_gap_limit(period_ns: int, window_s: float | None = None, max_gap_s: float | None = None) -> float | None:
+    """The bridging limit in seconds for a stream of period ``period_ns`` watched with windows of ``window_s``.
+
+    Given ``max_gap_s`` is kept when it is at most half a window (a longer bridge would make up a good part
+    of a window: :class:`ConfigError`); by default :data:`DEFAULT_MAX_GAP_PERIODS` periods, but never more
+    than :data:`MAX_GAP_WINDOW_FRACTION` of the window. None when nothing limits it (no window, no
+    option): the recording's own default then applies.
+    """
+    if max_gap_s is not None:
+        if window_s is not None and max_gap_s > 0.5 * window_s:
+            raise ConfigError(f"--max-gap {max_gap_s:g} s is longer than half the {window_s:g} s window: bridged "
+                              "samples would make up much of a window", field="--max-gap")
+        return float(max_gap_s)
+    if window_s is None:
+        return None
+    return float(min(DEFAULT_MAX_GAP_PERIODS * period_ns / 1e9, MAX_GAP_WINDOW_FRACTION * window_s))
 
 
 @dataclass(frozen=True)
@@ -74,6 +101,10 @@ class Recording:
     channels : sequence of str, optional
         For recordings that name their channels: the channels to take, in this order (a selection).
         For ``Float64MultiArray`` without names: the names of its columns.
+    max_gap_s : float, optional
+        Longest interval bridged by interpolation (dropped samples); longer ones split the stream. Default
+        :data:`DEFAULT_MAX_GAP_PERIODS` periods; 0 bridges nothing. Can be changed (``max_gap_ns``) before
+        :meth:`blocks`.
 
     Attributes
     ----------
@@ -85,6 +116,10 @@ class Recording:
     period_ns : int
         Nominal sample period (carried by the batch and JSON-batch schemas, else the median interval of
         the first samples); 0 when the topic has a single sample.
+    max_gap_ns : int
+        The bridging limit in force.
+    bridged_samples, bridged_intervals, gaps : int
+        Samples interpolated, intervals they filled, and stream splits, counted by the last :meth:`blocks`.
 
     Examples
     --------
@@ -100,6 +135,7 @@ class Recording:
         topic: str | None = None,
         field: str | None = None,
         channels: Iterable[str] | None = None,
+        max_gap_s: float | None = None,
     ) -> None:
         self.path = os.fspath(path)
         self._damage: Damage | None = None  # first damage seen before the data was read
@@ -124,6 +160,7 @@ class Recording:
         self._stream = False
         self._setup(found, topic, field, channels)
         self._peek(self._items())
+        self.set_max_gap(max_gap_s)
 
     @classmethod
     def from_stream(
@@ -134,6 +171,7 @@ class Recording:
         field: str | None = None,
         channels: Iterable[str] | None = None,
         name: str = "<stdin>",
+        max_gap_s: float | None = None,
     ) -> Recording:
         """A recording read once, in file order, from a binary stream (e.g. ``sys.stdin.buffer``).
 
@@ -178,7 +216,19 @@ class Recording:
             yield from rest
 
         self._once = again()
+        self.set_max_gap(max_gap_s)
         return self
+
+    def set_max_gap(self, max_gap_s: float | None) -> None:
+        """Set the bridging limit (seconds; None: :data:`DEFAULT_MAX_GAP_PERIODS` periods; 0: none)."""
+        if max_gap_s is None:
+            self.max_gap_ns = DEFAULT_MAX_GAP_PERIODS * self.period_ns
+        else:
+            if not (isinstance(max_gap_s, int | float) and np.isfinite(max_gap_s) and max_gap_s >= 0):
+                raise ConfigError(f"--max-gap must be a non-negative number of seconds, got {max_gap_s!r}",
+                                  field="--max-gap")
+            self.max_gap_ns = int(round(max_gap_s * 1e9))
+        self._check: _TimeCheck | None = None
 
     # ----------------------------------------------------------------------------------------------
 
@@ -332,7 +382,8 @@ class Recording:
         if block_size < 1:
             raise ValueError("block_size must be >= 1")
         dec = self._new_decoder()
-        check = _TimeCheck(self.period_ns, block_size)
+        check = _TimeCheck(self.period_ns, block_size, self.max_gap_ns)
+        self._check = check
         damage: Damage | None = None
         seen = 0
         for item in self._items():
@@ -355,6 +406,7 @@ class Recording:
                 at = item.lost_from_ns if item.lost_from_ns is not None else check.last_ns
                 yield StreamEvent("gap", int(at or 0), f"unreadable data in {self.path}: {item.message}")
                 check.restart()
+                check.gaps += 1
                 if item.fatal:
                     break
         if damage is None and self._counts is not None:
@@ -367,6 +419,28 @@ class Recording:
                 file=self.path,
                 topic=self.topic,
             )
+
+    def _count(self, name: str) -> int:
+        check = getattr(self, "_check", None)
+        return 0 if check is None else int(getattr(check, name))
+
+    @property
+    def bridged_samples(self) -> int:
+        return self._count("bridged_samples")
+
+    @property
+    def bridged_intervals(self) -> int:
+        return self._count("bridged_intervals")
+
+    @property
+    def gaps(self) -> int:
+        return self._count("gaps")
+
+    def timing(self) -> dict:
+        """What the last :meth:`blocks` did with the timing (for summaries and output metadata)."""
+        return {"period_s": self.period_ns / 1e9, "max_gap_s": self.max_gap_ns / 1e9,
+                "bridged_samples": self.bridged_samples, "bridged_intervals": self.bridged_intervals,
+                "longest_bridged_s": self._count("longest_bridge_ns") / 1e9, "gaps": self.gaps}
 
     def _decoded(self, dec: _decode.Decoder, msgs: Messages, check: _TimeCheck) -> Iterator:
         empty_before = dec.empty
@@ -400,24 +474,61 @@ class Recording:
 
 
 class _TimeCheck:
-    """Splits decoded samples into strictly increasing blocks and reports what is wrong with the times."""
+    """Splits decoded samples into strictly increasing blocks, bridges dropped samples, and reports what is
+    wrong with the times."""
 
-    def __init__(self, period_ns: int, block_size: int) -> None:
+    def __init__(self, period_ns: int, block_size: int, max_gap_ns: int = 0) -> None:
         self.period_ns = period_ns
         self.block_size = block_size
+        self.max_gap_ns = max_gap_ns
         self.last_ns: int | None = None
+        self.last_y: np.ndarray | None = None
+        self.bridged_samples = 0
+        self.bridged_intervals = 0
+        self.longest_bridge_ns = 0
+        self.gaps = 0
 
     def restart(self) -> None:
         self.last_ns = None
+        self.last_y = None
 
-    def feed(self, t: np.ndarray, y: np.ndarray) -> Iterator[SampleBlock | StreamEvent]:
-        t = np.asarray(t, np.int64)
+    def _bridge(self, t: np.ndarray, y: np.ndarray, d: np.ndarray, fill: np.ndarray):
+        """Insert the missing samples of the intervals ``fill`` (bool per sample: the interval before it)."""
+        per = self.period_ns
+        at = np.flatnonzero(fill)
+        missing = np.maximum(np.rint(d[at] / per).astype(np.int64) - 1, 1)
+        ts, ys = [], []
+        start = 0
+        for i, m in zip(at.tolist(), missing.tolist(), strict=True):
+            t0 = int(t[i - 1]) if i > 0 else int(self.last_ns)
+            y0 = y[i - 1] if i > 0 else self.last_y
+            ts.append(t[start:i])
+            ys.append(y[start:i])
+            frac = np.arange(1, m + 1) / (m + 1)
+            step = int(d[i])
+            ts.append(t0 + np.rint(frac * step).astype(np.int64))
+            ys.append(y0[None, :] + frac[:, None] * (y[i] - y0)[None, :])
+            start = i
+        ts.append(t[start:])
+        ys.append(y[start:])
+        n = int(missing.sum())
+        self.longest_bridge_ns = max(self.longest_bridge_ns, int(d[at].max()))
+        self.bridged_samples += n
+        self.bridged_intervals += len(at)
+        return np.concatenate(ts), np.concatenate(ys), n, len(at)
+
+    def _intervals(self, t: np.ndarray) -> np.ndarray:
+        """Each sample's interval from the one before (the first of a stream gets one period)."""
         if self.last_ns is None:
             d = np.empty_like(t)
             d[1:] = np.diff(t)
-            d[0] = self.period_ns or 1
-        else:
-            d = np.diff(t, prepend=np.int64(self.last_ns))
+            d[:1] = self.period_ns or 1
+            return d
+        return np.diff(t, prepend=np.int64(self.last_ns))
+
+    def feed(self, t: np.ndarray, y: np.ndarray) -> Iterator[SampleBlock | StreamEvent]:
+        t = np.asarray(t, np.int64)
+        d = self._intervals(t)
         dup = d == 0
         if dup.any():
             msg = f"{int(dup.sum())} samples with a repeated time stamp dropped"
@@ -434,7 +545,18 @@ class _TimeCheck:
             )
         per = self.period_ns
         if per > 0:
-            brk = (d < 0) | (d > GAP_FACTOR * per)
+            long = d > GAP_FACTOR * per
+            fill = long & (d <= self.max_gap_ns)
+            if self.last_ns is None and len(fill):
+                fill[0] = False
+            if fill.any():
+                t0 = int(t[fill.argmax()])
+                t, y, n, k = self._bridge(t, y, d, fill)
+                d = self._intervals(t)
+                yield StreamEvent("warning", t0, f"{n} dropped samples bridged by interpolation in {k} intervals "
+                                                 f"of at most {self.max_gap_ns / 1e9:g} s")
+                long = d > GAP_FACTOR * per
+            brk = (d < 0) | long
             early = (d > 0) & (d < EARLY_FACTOR * per)
             if early.any():
                 yield StreamEvent(
@@ -456,13 +578,15 @@ class _TimeCheck:
                 if step < 0:
                     msg = f"time goes backwards by {-step} ns; windows restart"
                 else:
-                    msg = f"gap of {step} ns ({step / per:.1f} periods); windows restart"
+                    msg = (f"gap of {step} ns ({step / per:.1f} periods, over the {self.max_gap_ns / 1e9:g} s "
+                           "bridged); windows restart")
+                self.gaps += 1
                 yield StreamEvent("gap", int(t[c]), msg)
             start = c
         self.last_ns = int(t[-1])
+        self.last_y = np.array(y[-1], float)
 
     def _blocks(self, t: np.ndarray, y: np.ndarray) -> Iterator[SampleBlock]:
         bs = self.block_size
         for i in range(0, len(t), bs):
             yield SampleBlock(t[i : i + bs], np.ascontiguousarray(y[i : i + bs]))
-
