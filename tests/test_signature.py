@@ -103,7 +103,7 @@ def test_newer_version_and_damage_are_refused(sig, tmp_path):
     doc = sig.to_json()
     del doc["stats"]["covariance"]
     path.write_text(json.dumps(doc))
-    with pytest.raises(SignatureError, match="damaged"):
+    with pytest.raises(SignatureError, match=r"stats\.covariance: is missing"):
         Signature.load(path)
     with pytest.raises(SignatureError, match="no such"):
         Signature.load(tmp_path / "missing.json")

@@ -37,6 +37,7 @@ import numpy as np
 from scipy import stats as _st
 
 from svfdi_stream.detect.autoconfig import Config, auto_configure
+from svfdi_stream.detect import signature_schema
 from svfdi_stream.detect.comparator import Cusum, DirectionalCusum
 from svfdi_stream.errors import ConfigError, DataError, SignatureError
 from svfdi_stream.detect.features import (
@@ -353,10 +354,7 @@ class Signature:
             raise SignatureError("no such signature file", file=file) from None
         except (OSError, UnicodeDecodeError) as err:
             raise SignatureError(f"cannot read the signature ({err})", file=file) from None
-        try:
-            doc = json.loads(text)
-        except json.JSONDecodeError as err:
-            raise SignatureError(f"not a signature (invalid JSON: {err.msg} at line {err.lineno})", file=file) from None
+        doc = signature_schema.parse(text, file=file)  # strict: NaN, huge integers, deep nesting named
         sig = cls.from_json(doc, file=file)
         sig._text = text if text == sig.dumps() else None
         return sig
@@ -371,6 +369,7 @@ class Signature:
         if v > VERSION:
             raise SignatureError(f"signature version {v} is newer than this svfdi-stream reads ({VERSION}); "
                                  "upgrade the package", file=file, field="version")
+        signature_schema.validate(doc, file=file)  # one line naming the field, before anything is built
         try:
             cfg = Config.from_json(doc["config"])
             dirs = None if doc.get("directions") is None else Directions.from_json(doc["directions"])
