@@ -22,7 +22,11 @@ four springs (one recording each at -5 %, seeds 401-404), 5 % spring drops (seed
 signature (no directions) on 10 % drops, 24 one-hour nominal runs (seeds 7000-7023) at the default false
 alarm rate, excitation level ×2 and ×0.5, and the cost per window at the default configuration.
 
-Usage: ``python benchmarks/detection.py [--quick] [--workers 2] [-o benchmarks/results]``
+``--carry`` runs instead the comparison of chain4 with seeded random plants (benchmarks/carry.py: the
+accumulated GLR with labelled and with modal directions, delay and calibration tables) and writes
+detection_carry.json / .md.
+
+Usage: ``python benchmarks/detection.py [--quick] [--carry] [--workers 2] [-o benchmarks/results]``
 """
 
 from __future__ import annotations
@@ -324,7 +328,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-o", "--output", default=None, help="directory for detection.json and detection.md")
     ap.add_argument("--no-targets", action="store_true", help="skip the chain4 targets section")
     ap.add_argument("--render", metavar="JSON", help="only rewrite detection.md from an existing detection.json")
+    ap.add_argument("--carry", action="store_true", help="chain4 and random plants with the accumulated GLR "
+                                                         "(benchmarks/carry.py) instead of the grid")
     args = ap.parse_args(argv)
+    if args.carry:
+        return _carry(args)
     if args.render:
         rep = json.loads(Path(args.render).read_text())
         Path(args.render).with_suffix(".md").write_text(markdown(rep) + "\n")
@@ -364,6 +372,33 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(markdown(report))
     return 0
+
+
+def _carry(args) -> int:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import carry
+
+    from svfdi_stream.engine.bench import machine_info, write_results
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmpdir:
+        ctx = get_context("spawn" if sys.platform == "darwin" else "fork")
+        with ctx.Pool(max(1, args.workers)) as pool:
+            rep = {"quick": args.quick, "carry": carry.run(pool, args.quick, Path(tmpdir))}
+    rep["elapsed_s"] = time.perf_counter() - t0
+    rep["machine"] = {**machine_info(), "workers": args.workers}
+    text = "\n".join(["# Detection on plants nobody tuned for", "",
+                      f"{rep['elapsed_s'] / 60:.0f} min on {args.workers} worker processes; every number is measured.",
+                      "", *(["## Findings (read from the numbers below)", "", CARRY_FINDINGS.strip(), ""]
+                            if CARRY_FINDINGS and not args.quick else []), *carry.markdown(rep)]) + "\n"
+    if args.output:
+        write_results(Path(args.output) / ("detection_carry_quick" if args.quick else "detection_carry"), rep, text)
+    else:
+        print(text)
+    return 0
+
+
+CARRY_FINDINGS = ""
 
 
 def _rate(xs: list[bool]) -> float | None:

@@ -13,7 +13,7 @@ import pytest
 from svfdi_stream.cli import main
 from svfdi_stream.commands.learn import parse_fault_recording
 from svfdi_stream.errors import ConfigError
-from svfdi_stream.detect.signature import Signature
+from svfdi_stream.detect.signature import VERSION, Signature
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +48,7 @@ def test_learn_without_options_prints_the_choice_and_writes_a_signature(recs, ca
     with open(recs["nom1"], "rb") as f:
         assert src[0]["sha256"] == hashlib.sha256(f.read()).hexdigest()
     doc = json.loads(out.read_text())
-    assert doc["format"] == "svfdi-signature" and doc["version"] == 1
+    assert doc["format"] == "svfdi-signature" and doc["version"] == VERSION
     assert doc["thresholds"]["false_alarms_per_hour"] == pytest.approx(1 / 24)
     assert "cross-fitted" in doc["thresholds"]["method"]
 

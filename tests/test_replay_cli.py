@@ -195,7 +195,9 @@ def test_a_file_that_is_not_a_signature_is_refused(tmp_path, capsys, text):
 
 def test_a_signature_of_a_newer_version_is_refused(tmp_path, capsys):
     doc = json.loads(SIG.read_text())
-    doc["version"] = int(doc["version"]) + 1
+    from svfdi_stream.detect.signature import VERSION
+
+    doc["version"] = VERSION + 1
     sig = tmp_path / "newer.json"
     sig.write_text(json.dumps(doc))
     rc = main(["replay", str(K2), "--signature", str(sig)])

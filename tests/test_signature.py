@@ -44,9 +44,10 @@ def test_learned_signature_contents(sig, nominal):
     assert "cross-fitted" in t["method"]
     # no model, no labels: modal directions from the identified modes, the accumulated GLR along them
     assert sig.modal is not None and set(t["tests"]) == {"omnibus", "accumulated"}
-    assert t["tests"]["accumulated"]["surrogate_hours"] >= 20
+    acc = t["tests"]["accumulated"]
+    assert acc["surrogate_hours"] >= 20 and 0 < acc["held_out_hours"] <= 0.5  # of 0.5 h nominal
+    assert t["tests"]["omnibus"]["held_out_windows"] <= sig.stats["windows"]
     for name in ("omnibus", "accumulated"):
-        assert t["tests"][name]["held_out_windows"] <= sig.stats["windows"]
         assert t["tests"][name]["threshold"] > 0
     assert sig.provenance["sources"][0]["sha256"] == "0" * 64
     assert sig.provenance["package_version"]

@@ -1,0 +1,73 @@
+"""Model-free modal directions and the accumulated GLR's calibration, on seeded chain4 runs.
+
+Seeds: nominal 31 (1 h), k3 -10 % 32, nominal 41 (1 h) and fresh nominal 42 (8 h). The realised
+false-alarm rate is checked at a target of 2 per hour (so that 8 h hold enough alarms to compare: the
+1-per-24-h figures need days of data and are in benchmarks/detection.py --carry).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from svfdi_stream.detect.accumulate import power_diagnostics
+from svfdi_stream.detect.monitor import Monitor
+from svfdi_stream.detect.signature import Signature
+from svfdi_stream.models.plants import get_plant
+from svfdi_stream.models.simulate import Fault, simulate
+
+PLANT = get_plant("chain4")
+
+
+@pytest.fixture(scope="module")
+def modal_sig() -> Signature:
+    nom = simulate(PLANT, duration_s=3600, seed=31)
+    return Signature.learn(nom.y, rate_hz=100.0, channels=nom.channels, surrogate_hours=2)
+
+
+def test_modes_identified_from_nominal_data(modal_sig):
+    true = PLANT.modes().frequency_hz
+    assert modal_sig.directions is None and modal_sig.modal is not None
+    f = modal_sig.modal.frequency_hz
+    assert len(f) == len(true) and np.allclose(f, true, rtol=0.01)
+    assert modal_sig.thresholds["tests"]["accumulated"]["basis"] == "modal"
+
+
+def test_an_alarm_names_the_moved_mode(modal_sig):
+    # k3 -10 % moves mode 3 most (-2.7 %; modes 1, 2 by -1.3, -1.0 %, mode 4 by -0.1 %)
+    run = simulate(PLANT, duration_s=900, seed=32, fault=Fault("k3", -0.10, 200.0))
+    mon = Monitor(modal_sig)
+    up = mon.update(run.y, run.t_ns)
+    raised = [e for e in up.events if e.kind == "raised"]
+    assert raised and raised[0].t_ns >= 200e9
+    a = mon.summary(0)["alarms"][0]
+    assert a["isolation"] == [] and a["modes"][0]["mode"] == 3 and a["modes_at_raise"]
+    assert a["modes"][0]["frequency_shift"] < 0
+    assert set(a["modes"][0]) == {"mode", "frequency_hz", "frequency_shift", "damping_shift", "score"}
+    assert raised[0].modes and raised[0].modes[0].mode == a["modes_at_raise"][0]["mode"]
+
+
+def test_learn_warns_with_numbers_when_a_change_would_be_slow(modal_sig):
+    info = modal_sig.thresholds["tests"]["accumulated"]
+    from svfdi_stream.detect.accumulate import whitening, AccumulatedGLR
+
+    W = whitening(modal_sig.modal.J, modal_sig.precision, AccumulatedGLR.from_json(info["test"]).groups)
+    quick = power_diagnostics(modal_sig.config, info, W, None, modal_sig.modal, warn_s=1e9)["power"]
+    assert quick["warnings"] == []
+    slow = power_diagnostics(modal_sig.config, info, W, None, modal_sig.modal, warn_s=0.0)["power"]
+    assert len(slow["warnings"]) == modal_sig.modal.modes
+    times = slow["time_to_detect_s"]["per_mode"]
+    for w, (mode, t) in zip(slow["warnings"], times.items(), strict=True):
+        assert mode in w and "would help" in w and (t is None or f"{t:.0f} s" in w)
+    assert "warning:" not in modal_sig.describe() or modal_sig.diagnostics["power"]["warnings"]
+
+
+def test_realised_false_alarm_rate_is_within_a_factor_two_of_the_target():
+    nom = simulate(PLANT, duration_s=3600, seed=41)
+    sig = Signature.learn(nom.y, rate_hz=100.0, channels=nom.channels, false_alarms_per_hour=2.0,
+                          surrogate_hours=6)
+    fresh = simulate(PLANT, duration_s=8 * 3600, seed=42)
+    mon = Monitor(sig)
+    mon.update(fresh.y, fresh.t_ns)
+    alarms = len(mon.summary(0)["alarms"])
+    assert 8 <= alarms <= 32, alarms  # 16 expected in 8 h
