@@ -15,6 +15,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="preset (paper-uncoupled, paper-coupled, chain4) or a plant TOML file")
     parser.add_argument("--fault", metavar="PARAM:+5%@120s[:ramp=30s]",
                         help="a parameter drift: relative size, onset time, optional ramp duration")
+    parser.add_argument("--environment", metavar="SPEC",
+                        help="a temperature that moves parameters, e.g. daily=8,walk=0.5,coef=springs:-0.4%%,record=T: "
+                             "a daily cycle of +-8 C (peak at 15 h) plus weather (an Ornstein-Uhlenbeck walk of std "
+                             "0.5 C), springs -0.4 %% per C, the temperature written as channel T; keys mean, daily, "
+                             "peak, start (hour of day at t=0), period (h, 24), walk, tau (h), coef=springs|dampers|masses|GLOB:C "
+                             "(repeatable), record, noise (C), step (s); seeded by --seed; --fault acts on top")
     parser.add_argument("--duration", type=float, default=600.0, metavar="S", help="seconds (default 600)")
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="sample rate (default 100)")
     parser.add_argument("--excitation", choices=("ambient", "impulse"), default="ambient",
@@ -71,6 +77,7 @@ class _RealTime:
 def run(args: argparse.Namespace) -> int:
     from svfdi_stream import __version__
     from svfdi_stream.errors import ConfigError
+    from svfdi_stream.models.environment import parse_environment
     from svfdi_stream.models.plants import get_plant
     from svfdi_stream.models.simulate import parse_fault, simulate
 
@@ -80,8 +87,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--speed and --flush-s must be positive", field="--speed" if args.speed <= 0 else "--flush-s")
     plant = get_plant(args.plant)
     fault = parse_fault(args.fault) if args.fault else None
+    environment = parse_environment(args.environment) if args.environment else None
     sim = simulate(plant, duration_s=args.duration, rate_hz=args.rate, excitation=args.excitation,
-                   snr_db=args.snr_db, fault=fault, seed=args.seed, impulse_period_s=args.impulse_period)
+                   snr_db=args.snr_db, fault=fault, seed=args.seed, impulse_period_s=args.impulse_period,
+                   environment=environment)
     from svfdi_stream.io.writer import write_recording
 
     truth = sim.truth()
@@ -117,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
         fault_text = "no fault" if fault is None else (
             f"{fault.parameter} {fault.drift:+.1%} at {fault.onset_s:g} s"
             + (f" over {fault.ramp_s:g} s" if fault.ramp_s else ""))
+        if environment is not None:
+            fault_text += f", temperature {environment.mean_c:g} +- {environment.daily_c:g} C daily"
         print(f"wrote {args.output}: {plant.name}, {sim.y.shape[0]} samples x {len(sim.channels)} channels "
               f"at {sim.rate_hz:g} Hz, {args.excitation}, {fault_text}", file=sys.stderr)
     return 0

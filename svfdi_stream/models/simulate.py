@@ -102,12 +102,14 @@ class Simulation:
     seed: int
     fault: Fault | None = None
     noise_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    environment: dict | None = None
 
     def truth(self) -> dict[str, object]:
         """What the recording holds, for manifests and scoring."""
         return {"plant": self.plant, "excitation": self.excitation, "rate_hz": self.rate_hz,
                 "snr_db": self.snr_db, "seed": self.seed, "samples": int(self.y.shape[0]),
-                "channels": list(self.channels), "fault": None if self.fault is None else self.fault.to_json()}
+                "channels": list(self.channels), "fault": None if self.fault is None else self.fault.to_json(),
+                **({} if self.environment is None else {"environment": self.environment})}
 
 
 def discretize(ss: StateSpace, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -178,6 +180,7 @@ def simulate(
     seed: int = 0,
     force_std: float = 1.0,
     impulse_period_s: float | None = None,
+    environment=None,
 ) -> Simulation:
     """Simulate ``duration_s`` seconds of the plant's outputs.
 
@@ -195,6 +198,9 @@ def simulate(
         Standard deviation of each ambient force sample (scales every output alike).
     impulse_period_s : float, optional
         Impulse excitation: time between impulses (default: one impulse at t = 0).
+    environment : :class:`~svfdi_stream.models.environment.Environment`, optional
+        A temperature that moves the parameters (the fault acts on top); its ``record`` channel, if any,
+        is appended to the outputs.
 
     Returns
     -------
@@ -243,17 +249,20 @@ def simulate(
     y = np.empty((n_samples, len(plant.channels)))
     clean_nominal = None
     x = x0
-    for start, stop, frac in _segments(fault, n_samples, dt):
+    pieces = [(a, b, None if frac == 0.0 else plant.drifted(fault.parameter, fault.drift * frac))
+              for a, b, frac in _segments(fault, n_samples, dt)]
+    if environment is not None:
+        pieces = environment.pieces(plant, pieces, dt=dt, seed=seed, duration_s=duration_s)
+    for start, stop, values in pieces:
         if stop <= start:
             continue
-        if frac == 0.0:
+        if values is None:
             Ad, Bd, ss = Ad0, Bd0, nominal
         else:
-            assert fault is not None
-            ss = plant.state_space(plant.drifted(fault.parameter, fault.drift * frac))
+            ss = plant.state_space(values)
             Ad, Bd = discretize(ss, dt)
         x = _propagate(Ad, Bd, ss.C, ss.D, x, np.ascontiguousarray(u[start:stop]), y[start:stop])
-        if frac == 0.0 and clean_nominal is None:
+        if values is None and clean_nominal is None:
             clean_nominal = y[start:stop]
 
     if rms is None:  # impulse: rms of the noise-free nominal response
@@ -263,8 +272,17 @@ def simulate(
     if snr_db is not None:
         y = y + rng.standard_normal(y.shape) * noise_std
     t_ns = np.round(np.arange(n_samples) * (1e9 / rate_hz)).astype(np.int64)
-    return Simulation(t_ns, y, plant.channels, float(rate_hz), plant.name, excitation, snr_db, seed, fault,
-                      noise_std)
+    channels, env = plant.channels, None
+    if environment is not None:
+        env = environment.to_json()
+        if environment.record:
+            if environment.record in channels:
+                raise ConfigError(f"the temperature channel {environment.record!r} is already an output",
+                                  field="--environment")
+            y = np.column_stack([y, environment.measured(t_ns / 1e9, seed=seed, duration_s=duration_s)])
+            channels, noise_std = (*channels, environment.record), np.append(noise_std, environment.sensor_noise_c)
+    return Simulation(t_ns, y, channels, float(rate_hz), plant.name, excitation, snr_db, seed, fault,
+                      noise_std, env)
 
 
 def markov_parameters(plant: Plant, *, dt: float, count: int, values: dict[str, float] | None = None,
