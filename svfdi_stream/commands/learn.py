@@ -8,6 +8,12 @@ window, rank, hop) is chosen from the data and printed with the reasons; each op
 Fault directions for isolation come from a model (``--model NAME|FILE``: finite differences on the
 simulated plant) or, model-free, from labelled recordings of known drifts
 (``--fault-recording k3=-5%:rec.mcap``, repeatable; a parameter may have several).
+
+Nominal variation (temperature, load; see :mod:`svfdi_stream.detect.nuisance`): from nominal recordings that
+span the conditions (several files, or one long one), the directions along which the features move slowly
+are learned and rejected (``--nominal-variation off`` to keep every direction); ``--condition T[,..]`` names
+measured condition channels that are read with the outputs but not monitored: the reference becomes a
+smooth function of them.
 """
 
 from __future__ import annotations
@@ -49,6 +55,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --model: seconds simulated per finite-difference run (default 1800)")
     parser.add_argument("--model-snr-db", type=float, metavar="DB", default=40.0,
                         help="with --model: measurement SNR of the model runs (default 40)")
+    parser.add_argument("--condition", metavar="CH[,CH]", type=parse_channels, default=(),
+                        help="measured condition channels (e.g. T): not monitored, the nominal reference becomes a "
+                             "smooth function of them")
+    parser.add_argument("--nominal-variation", choices=("auto", "off"), default="auto",
+                        help="auto (default): learn the directions of slow nominal variation (what changing "
+                             "conditions move) and test only what they cannot explain; off: test every direction")
     parser.add_argument("--fault-recording", action="append", default=[], metavar="PARAM=DRIFT:REC.mcap",
                         help="labelled recording of a known drift (e.g. k3=-5%%:rec.mcap), repeatable")
 
@@ -162,9 +174,10 @@ def run(args: argparse.Namespace) -> int:
         from svfdi_stream.models.plants import get_plant
 
         model = get_plant(args.model)
-        if tuple(model.channels) != channels:
+        monitored = tuple(c for c in channels if c not in args.condition)
+        if tuple(model.channels) != monitored:
             raise ConfigError(f"the model's outputs {', '.join(model.channels)} differ from the recordings' "
-                              f"channels {', '.join(channels)}", field="--model")
+                              f"monitored channels {', '.join(monitored)}", field="--model")
         params = model.parameters if not args.parameters else tuple(p.strip() for p in args.parameters.split(",")
                                                                      if p.strip())
         model_options = {"parameters": list(params), "duration_s": float(args.model_duration),
@@ -177,7 +190,8 @@ def run(args: argparse.Namespace) -> int:
                           decimate=args.decimate, rows=args.rows, cols=args.cols, rank=args.rank, hop=args.hop,
                           normalise=args.normalise, false_alarms_per_hour=far, model=model,
                           model_options=model_options, fault_recordings=fault_recordings, sources=sources,
-                          command=command)
+                          command=command, conditions=args.condition,
+                          nominal_variation=args.nominal_variation == "auto")
     sig.save(args.output)
     print(f"signature {args.output}: {len(nominal)} nominal segments, {sig.stats['windows']} windows "
           f"({sig.stats['effective_windows']:.0f} effective), channels {', '.join(channels)} at {rate_hz:g} Hz")

@@ -12,6 +12,12 @@ zero before the raise. The isolation ranks the parameters on the feature pooled 
 starts at or after the onset (all windows since the onset when none does yet), at the raise and again at
 every window while the alarm is raised.
 
+With nominal variation in the signature (:mod:`svfdi_stream.detect.nuisance`), the condition channels are
+split off the input, each window's feature is corrected to the nominal conditions, every test and the
+isolation use the nuisance-rejecting precision (the signature's ``precision``), and each alarm reports the
+share of its deviation that nominal variation explains (``nominal_variation``); above one half the
+isolation ranking starts with the hypothesis ``nominal variation`` instead of blaming a parameter.
+
 Streaming equals batch: any split of the samples into blocks gives the same windows, statistics and
 events.
 """
@@ -27,11 +33,13 @@ import numpy as np
 from svfdi_stream.detect.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus
 from svfdi_stream.errors import DataError
 from svfdi_stream.detect.isolation import rank_parameters
+from svfdi_stream.detect.nuisance import ConditionWindows
 from svfdi_stream.results import AlarmEvent, Hypothesis, WindowBatch
 
 __all__ = ["Monitor", "MonitorUpdate"]
 
 HISTORY_WINDOWS = 4096  # windows kept for pooling since the onset
+NOMINAL = "nominal variation"  # the hypothesis ranked first when nominal variation explains most of an alarm
 
 
 @dataclass
@@ -51,6 +59,7 @@ class _Alarm:
     latest: tuple[Hypothesis, ...]
     cleared_ns: int | None = None
     peak: float = 0.0
+    nominal_share: float | None = None
 
 
 class Monitor:
@@ -72,6 +81,15 @@ class Monitor:
                  clear_ratio: float = 0.7) -> None:
         self.signature = signature
         self._feature = signature.make_feature()
+        self._variation = signature.variation
+        self._mon_idx, self._cond_idx = signature.split_columns()
+        self._condwin = None
+        if signature.conditions:
+            self._condwin = ConditionWindows(channels=len(signature.conditions),
+                                             span=signature.config.span * signature.config.decimate)
+        self._off_hist: deque[np.ndarray] = deque(maxlen=HISTORY_WINDOWS)  # cumulative condition corrections
+        self._off_cum = None
+        self._P_raw: np.ndarray | None = None  # Σ⁻¹ without the nuisance projection, for the explained share
         mean = np.asarray(signature.stats["mean"], float)
         P = signature.precision
         tests = signature.thresholds["tests"]
@@ -93,6 +111,7 @@ class Monitor:
         self._state = AlarmState(raise_windows=raise_windows, clear_windows=clear_windows, clear_ratio=clear_ratio)
         self._pooled0 = np.asarray(signature.stats.get("pooled_nominal", np.zeros(mean.shape)), float)
         self._window = 0
+        self._last_share: float | None = None
         self._samples_since_reset = 0
         self._t_hist: deque[int] = deque(maxlen=HISTORY_WINDOWS)
         self._cum_hist: deque[np.ndarray] = deque(maxlen=HISTORY_WINDOWS)
@@ -133,6 +152,8 @@ class Monitor:
     def reset(self) -> None:
         """After a gap in the stream: windows restart from new samples; the alarm state is kept."""
         self._feature.reset()
+        if self._condwin is not None:
+            self._condwin.reset()
         self._samples_since_reset = 0
 
     def update(self, y: np.ndarray, t_ns: np.ndarray) -> MonitorUpdate:
@@ -142,14 +163,18 @@ class Monitor:
         if y.ndim != 2 or y.shape[1] != len(self.channels) or t_ns.shape != (y.shape[0],):
             raise DataError(f"expected y of shape (n, {len(self.channels)}) and t_ns of shape (n,), got "
                             f"{y.shape} and {t_ns.shape}", field="y")
-        feats = self._feature.update(y)
+        feats = self._feature.update(y[:, self._mon_idx] if self._cond_idx.size else y)
         n = feats.shape[0]
         q = len(self.parameters)
+        ends = self._feature.end_index - self._samples_since_reset
+        offsets = None
+        if self._condwin is not None:
+            offsets = self._variation.offset(self._condwin.update(y[:, self._cond_idx], ends))
+            feats = feats - offsets
         if n == 0:
             self.last_ratios = {}
             self._samples_since_reset += y.shape[0]
             return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters))
-        ends = self._feature.end_index - self._samples_since_reset
         t_end = t_ns[ends]
         self._samples_since_reset += y.shape[0]
         pools = self._feature.pool
@@ -187,18 +212,23 @@ class Monitor:
             per_test["cusum"][i] = c / self._h_cusum
             ratio[i] = max(ratio[i], c / self._h_cusum)
             self._cum = pools[i].copy() if self._cum is None else self._cum + pools[i]
+            if offsets is not None:
+                self._off_cum = offsets[i].copy() if self._off_cum is None else self._off_cum + offsets[i]
+                self._off_hist.append(self._off_cum.copy())
             self._t_hist.append(t)
             self._cum_hist.append(self._cum.copy())
             kind = self._state.step(float(ratio[i]), sustained=c >= self._h_cusum)
             if kind == "raised":
                 onset = self._reset_t if self._reset_t is not None and self._reset_t < t else None
                 iso = self._isolate(onset, t)
-                self._open = _Alarm(t, onset, float(ratio[i]), iso, iso, peak=float(ratio[i]))
+                self._open = _Alarm(t, onset, float(ratio[i]), iso, iso, peak=float(ratio[i]),
+                                    nominal_share=self._last_share)
                 self._alarms.append(self._open)
                 events.append(AlarmEvent("raised", t, int(index[i]), float(ratio[i]), 1.0, onset, iso))
             elif self._open is not None:
                 self._open.peak = max(self._open.peak, float(ratio[i]))
                 self._open.latest = self._isolate(self._open.onset_ns, t)
+                self._open.nominal_share = self._last_share
                 if kind == "cleared":
                     self._open.cleared_ns = t
                     events.append(AlarmEvent("cleared", t, int(index[i]), float(ratio[i]), 1.0,
@@ -217,7 +247,8 @@ class Monitor:
 
     def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[Hypothesis, ...]:
         """Rank parameters on the pool vectors of the windows since the onset."""
-        if self._dirs is None or not self._cum_hist:
+        self._last_share = None
+        if not self._cum_hist or (self._dirs is None and self._variation is None):
             return ()
         times = np.fromiter(self._t_hist, np.int64, len(self._t_hist))
         last = len(times) - 1
@@ -230,6 +261,16 @@ class Monitor:
         count = last - first + 1
         total = self._cum_hist[last] - (self._cum_hist[first - 1] if first > 0 else 0.0)
         pooled = self._feature.from_pooled(total / count) - self._pooled0
+        if self._variation is not None:
+            effect = None
+            if self._off_hist:
+                effect = (self._off_hist[last] - (self._off_hist[first - 1] if first > 0 else 0.0)) / count
+                pooled = pooled - effect
+            if self._P_raw is None:
+                self._P_raw = np.linalg.inv(np.asarray(self.signature.stats["covariance"], float))
+            self._last_share = self._variation.explained(pooled, self._P_raw, effect)
+        if self._dirs is None:
+            return () if not (self._last_share or 0) > 0.5 else (Hypothesis(NOMINAL, self._last_share, 0.0),)
         # windows that began before the onset hold the change over part of their span only: to first order
         # the pooled deviation is drift × (mean covered fraction) × direction
         if onset_ns is None:
@@ -238,7 +279,10 @@ class Monitor:
             frac = np.clip((times[first:] - onset_ns) / max(self._window_ns, 1), 0.0, 1.0)
             covered = float(max(frac.mean(), 0.25))
         hyps = rank_parameters(self._dirs, self.signature.precision, pooled)
-        return tuple(Hypothesis(h.parameter, h.score, h.drift / covered) for h in hyps)
+        out = tuple(Hypothesis(h.parameter, h.score, h.drift / covered) for h in hyps)
+        if self._last_share is not None and self._last_share > 0.5:
+            out = (Hypothesis(NOMINAL, self._last_share, 0.0), *out)
+        return out
 
     def finish(self) -> list[AlarmEvent]:
         """End of the stream: alarms still raised stay open (``cleared_s`` null); no new events."""
@@ -253,6 +297,8 @@ class Monitor:
         alarms = [{"raised_s": s(a.raised_ns), "cleared_s": s(a.cleared_ns), "onset_s": s(a.onset_ns),
                    "statistic": a.statistic,
                    "isolation_at_raise": [h.to_json() for h in a.at_raise],
-                   "isolation": [h.to_json() for h in a.latest]} for a in self._alarms]
+                   "isolation": [h.to_json() for h in a.latest],
+                   **({} if a.nominal_share is None else {"nominal_variation": a.nominal_share})}
+                  for a in self._alarms]
         return {"windows": int(self._window), "first_alarm_s": alarms[0]["raised_s"] if alarms else None,
                 "config": self.config, "alarms": alarms}

@@ -49,11 +49,11 @@ from svfdi_stream.detect.features import (
 from svfdi_stream.detect.isolation import (
     Directions,
     detectability,
-    extract,
     isolability,
     labelled_directions,
     model_directions,
 )
+from svfdi_stream.detect.nuisance import ConditionWindows, NominalVariation
 
 FORMAT = "svfdi-signature"
 VERSION = 1
@@ -145,12 +145,28 @@ class Signature:
     directions: Directions | None = None
     diagnostics: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
+    variation: NominalVariation | None = None  # nominal variation model (conditions, nuisance subspace)
     _text: str | None = field(default=None, repr=False, compare=False)
 
     # ------------------------------------------------------------------ features
     def make_feature(self):
         """A fresh streaming feature extractor of this signature's configuration."""
-        return _make_feature(self.config, len(self.channels), self.reference)
+        return _make_feature(self.config, len(self.monitored), self.reference)
+
+    @property
+    def conditions(self) -> tuple[str, ...]:
+        """Condition channels: read with the outputs, explain nominal variation, not monitored themselves."""
+        return () if self.variation is None else self.variation.conditions
+
+    @property
+    def monitored(self) -> tuple[str, ...]:
+        return tuple(c for c in self.channels if c not in self.conditions)
+
+    def split_columns(self) -> tuple[np.ndarray, np.ndarray]:
+        """Column indices of the monitored and the condition channels in the recording's order."""
+        cond = set(self.conditions)
+        return (np.array([i for i, c in enumerate(self.channels) if c not in cond], np.int64),
+                np.array([self.channels.index(c) for c in self.conditions], np.int64))
 
     @property
     def parameters(self) -> tuple[str, ...]:
@@ -158,8 +174,10 @@ class Signature:
 
     @property
     def precision(self) -> np.ndarray:
+        """Σ⁻¹, with the directions of nominal variation profiled out when the signature has them."""
         if not hasattr(self, "_precision"):
-            self._precision = np.linalg.inv(np.asarray(self.stats["covariance"], float))
+            P = np.linalg.inv(np.asarray(self.stats["covariance"], float))
+            self._precision = P if self.variation is None else self.variation.precision(P)
         return self._precision
 
     def check_channels(self, channels: Sequence[str], *, file: str | None = None) -> None:
@@ -176,7 +194,8 @@ class Signature:
               rows: int | None = None, cols: int | None = None, rank: int | None = None, hop: int | None = None,
               normalise: str = "energy", false_alarms_per_hour: float = DEFAULT_FALSE_ALARMS_PER_HOUR, model=None,
               model_options: dict | None = None, fault_recordings: Sequence[tuple[str, float, np.ndarray, str]] = (),
-              sources: Sequence[dict] = (), command: str = "") -> Signature:
+              sources: Sequence[dict] = (), command: str = "", conditions: Sequence[str] = (),
+              nominal_variation: bool = True) -> Signature:
         """Learn a signature from nominal segments.
 
         Parameters
@@ -191,6 +210,10 @@ class Signature:
         model_options : keyword arguments of :func:`~svfdi_stream.detect.isolation.model_directions`
         fault_recordings : [(parameter, relative drift, y, source name)] labelled recordings, optional
         sources : provenance entries ({"file", "sha256", ...}) of the nominal data
+        conditions : names among ``channels`` of measured conditions (not monitored; the reference becomes a
+            function of them, see :mod:`svfdi_stream.detect.nuisance`)
+        nominal_variation : learn the directions of slow nominal variation and test only what they cannot
+            explain (the nominal data should span the conditions; nothing changes when none is found)
         """
         segs = [np.asarray(nominal, float)] if isinstance(nominal, np.ndarray) else [np.asarray(s, float)
                                                                                    for s in nominal]
@@ -202,12 +225,26 @@ class Signature:
                 raise DataError("nominal data contain NaN or infinity")
         if not false_alarms_per_hour > 0:
             raise ConfigError("false alarms per hour must be positive", field="--false-alarms-per-hour")
+        conditions = tuple(conditions)
+        missing = [c for c in conditions if c not in channels]
+        if missing or len(set(conditions)) != len(conditions) or len(conditions) >= p:
+            raise ConfigError(f"condition channels {', '.join(conditions)} must be distinct channels of the "
+                              f"recording ({', '.join(channels)}), leaving at least one to monitor",
+                              field="--condition")
+        mon = [i for i, c in enumerate(channels) if c not in conditions]
+        cix = [list(channels).index(c) for c in conditions]
+        csegs = [s[:, cix] for s in segs]
+        segs = [s[:, mon] for s in segs]
+        fault_recordings = [(a, b, np.asarray(y, float)[:, mon], c) for a, b, y, c in fault_recordings]
+        p = len(mon)
         if config is None:
             config = auto_configure(segs, rate_hz=rate_hz, feature=feature, decimate=decimate, rows=rows,
                                     cols=cols, rank=rank, hop=hop, normalise=normalise)
         cfg = config
         if any(s.shape[0] // cfg.decimate < cfg.span for s in segs):
-            segs = [s for s in segs if s.shape[0] // cfg.decimate >= cfg.span]
+            keep = [s.shape[0] // cfg.decimate >= cfg.span for s in segs]
+            segs = [s for s, k in zip(segs, keep, strict=True) if k]
+            csegs = [s for s, k in zip(csegs, keep, strict=True) if k]
             if not segs:
                 raise DataError(f"every nominal segment is shorter than one window ({cfg.window_s:g} s)")
 
@@ -225,12 +262,27 @@ class Signature:
         def make():
             return _make_feature(cfg, p, reference)
 
-        per_seg = [extract(make, [s]) for s in segs]
-        feats = [f for f, _ in per_seg]
-        pools = np.vstack([pv for _, pv in per_seg])
+        feats, pool_list, ends = [], [], []
+        for s in segs:
+            f = make()
+            feats.append(f.update(s))
+            pool_list.append(f.pool)
+            ends.append(f.end_index)
+        pools = np.vstack(pool_list)
+        run = max(1, int(np.ceil(cfg.span / cfg.hop)))
+        variation, nv_note = None, None
+        if conditions or nominal_variation:
+            cw = [ConditionWindows(channels=len(conditions), span=cfg.span * cfg.decimate).update(c, e)
+                  for c, e in zip(csegs, ends, strict=True)] if conditions else None
+            variation = NominalVariation.fit(feats, conditions=cw, names=conditions, run=run, hop_s=cfg.hop_s,
+                                             subspace=nominal_variation)
+            if conditions:
+                feats = [f - variation.offset(c) for f, c in zip(feats, cw, strict=True)]
+            nv_note = variation.describe()
+            if not variation.active:
+                variation = None
         X = np.vstack(feats)
         n = X.shape[0]
-        run = max(1, int(np.ceil(cfg.span / cfg.hop)))
         if n < 8:
             raise DataError(f"the nominal data give only {n} windows of {cfg.window_s:g} s: need at least 8")
         n_eff = n / run
@@ -245,6 +297,8 @@ class Signature:
         directions = None
         mu, C, lam = shrunk_covariance(X, n_eff)
         P = np.linalg.inv(C)
+        if variation is not None:
+            P = variation.precision(P)
         # fault directions need the reference only (not μ, Σ)
         nominal_pooled = make().from_pooled(pools.mean(axis=0))
         if fault_recordings:
@@ -260,6 +314,8 @@ class Signature:
             fit, test = folds[k], folds[1 - k]
             mu_k, C_k, _ = shrunk_covariance(X[fit], len(fit) / run)
             P_k = np.linalg.inv(C_k)
+            if variation is not None:
+                P_k = variation.precision(P_k)
             E = X[test] - mu_k
             # split held-out windows into their contiguous runs (segments)
             held["omnibus"].append(np.einsum("ij,jk,ik->i", E, P_k, E))
@@ -321,7 +377,10 @@ class Signature:
         provenance = {"sources": list(sources), "package_version": __version__,
                       "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
                       "nominal_samples": int(sum(s.shape[0] for s in segs)), "command": command}
-        return cls(cfg, tuple(channels), reference, stats, thresholds, directions, diagnostics, provenance)
+        if nv_note is not None:
+            diagnostics["nominal_variation"] = nv_note
+        return cls(cfg, tuple(channels), reference, stats, thresholds, directions, diagnostics, provenance,
+                   variation)
 
     # ------------------------------------------------------------------ files
     def to_json(self) -> dict[str, Any]:
@@ -329,7 +388,8 @@ class Signature:
                 "channels": list(self.channels), "reference": {k: _arr(v) for k, v in self.reference.items()},
                 "stats": self.stats, "thresholds": self.thresholds,
                 "directions": None if self.directions is None else self.directions.to_json(),
-                "diagnostics": self.diagnostics, "provenance": self.provenance}
+                "diagnostics": self.diagnostics, "provenance": self.provenance,
+                **({} if self.variation is None else {"nominal_variation": self.variation.to_json()})}
 
     def dumps(self) -> str:
         if self._text is None:
@@ -377,8 +437,12 @@ class Signature:
             sig = cls(cfg, tuple(doc["channels"]), dict(doc["reference"]), dict(doc["stats"]),
                       dict(doc["thresholds"]), dirs, dict(doc.get("diagnostics", {})),
                       dict(doc.get("provenance", {})))
-            sig.make_feature()
             d = len(sig.stats["mean"])
+            if doc.get("nominal_variation") is not None:
+                sig.variation = NominalVariation.from_json(doc["nominal_variation"], d=d)
+                if not set(sig.conditions) <= set(sig.channels):
+                    raise ValueError("condition channels not among the channels")
+            sig.make_feature()
             if np.asarray(sig.stats["covariance"]).shape != (d, d):
                 raise ValueError("covariance shape")
         except (KeyError, TypeError, ValueError) as err:
@@ -399,6 +463,8 @@ class Signature:
             lines.append("not reliably detectable (one window, up to 20 %): " + (", ".join(bad) or "none"))
             pairs = self.diagnostics["isolability"]["not_isolable"]
             lines.append("cannot be told apart: " + (", ".join(f"{a}~{b}" for a, b, _ in pairs) or "none"))
+        if self.variation is not None:
+            lines.append(self.variation.describe())
         return "\n".join(lines)
 
 
