@@ -186,3 +186,19 @@ def test_cli_learn_with_a_condition_channel_then_replay_ros2_arrays(tmp_path, ca
     assert 1800 < summary["first_alarm_s"] < 2400
     assert main(["learn", str(day), "--condition", "X", "-o", str(sig)]) == 2
     assert "--condition" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("edit, field", [(lambda nv: nv.update(conditions=["X"]), "nominal_variation.conditions"),
+                                         (lambda nv: nv.update(N=[[1.0]]), "nominal_variation.N"),
+                                         (lambda nv: nv.update(spread=[0.0]), "nominal_variation.spread")])
+def test_a_damaged_nominal_variation_block_is_named_on_load(cycle, tmp_path, edit, field):
+    from svfdi_stream.errors import SignatureError
+
+    doc = json.loads(cycle["condition"].dumps())
+    edit(doc["nominal_variation"])
+    path = tmp_path / "sig.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(SignatureError, match=field.replace(".", r"\.")):
+        Signature.load(path)
+    (tmp_path / "ok.json").write_text(cycle["condition"].dumps())
+    assert Signature.load(tmp_path / "ok.json").conditions == ("T",)

@@ -24,7 +24,13 @@ import json
 import sys
 from typing import Any
 
-from svfdi_stream.commands.replay import add_common_monitor_arguments, add_rerun_options, format_summary
+from svfdi_stream.commands.replay import (
+    add_common_monitor_arguments,
+    add_rerun_options,
+    format_summary,
+    output_targets,
+    with_outputs,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -112,6 +118,16 @@ def _open_source(args: argparse.Namespace, on_idle: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from svfdi_stream.io import safe_output
+
+    # no output may be the source (stdin included, when it is a file) or the signature; outputs record
+    # how the run ended and are renamed into place on every exit path
+    inputs = {"SOURCE": args.source, "--signature": args.signature}
+    with safe_output.outputs(output_targets(args), inputs, force=args.force, keep_unfinished=True) as temps:
+        return _run(with_outputs(args, temps))
+
+
+def _run(args: argparse.Namespace) -> int:
     from svfdi_stream import replay as rp
     from svfdi_stream.errors import ConfigError, SvfdiError
     from svfdi_stream.io.live import LiveSourceError
@@ -150,6 +166,9 @@ def run(args: argparse.Namespace) -> int:
                            err, None)
         try:
             signature.check_channels(recording.channels, file=recording.path)
+            rp.apply_max_gap(recording, signature, args.max_gap)
+        except ConfigError:
+            raise
         except SvfdiError as err:
             return _report(args, {"recording": name, "samples": 0, **monitor.summary(0), "error": str(err)},
                            err, None)
@@ -176,9 +195,9 @@ def run(args: argparse.Namespace) -> int:
             rp.finish_monitor(monitor, sinks, state, on_event=printer)
         finally:
             rp.close_sinks(sinks, "interrupted" if interrupted else ("failed" if error else "completed"),
-                           str(error or ""))
+                           str(error or ""), timing=recording.timing())
 
-    summary: dict[str, Any] = {"recording": recording.path, "samples": int(state.samples)}
+    summary: dict[str, Any] = {"recording": recording.path, "samples": int(state.samples), **recording.timing()}
     summary.update(monitor.summary(state.t_first_ns if state.t_first_ns is not None else 0))
     if error is not None:
         summary["error"] = str(error)
@@ -239,7 +258,7 @@ def _make_sinks(args: argparse.Namespace, signature: Any, monitor: Any, recordin
                   "Foxglove WebSocket)", file=sys.stderr, flush=True)
         rr = rerun_sink_from_args(args, channels=recording.channels, rank=monitor.rank,
                                   parameters=monitor.parameters, live=True,
-                                  feature_label=feature_label(monitor.config))
+                                  feature_label=feature_label(monitor.config), recording_name=args.rerun_name)
         if rr is not None:
             sinks.append(rr)
     except BaseException:
