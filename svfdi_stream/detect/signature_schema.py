@@ -296,6 +296,30 @@ REFERENCES: dict[str, dict[str, Any]] = {
 }
 
 
+#: Nominal variation (:mod:`svfdi_stream.detect.nuisance`), when the signature has it; with condition channels
+#: (nc of them, among the channels and not monitored) also the condition-indexed reference.
+NOMINAL_VARIATION: dict[str, Any] = {"N": array("d", None), "eigenvalues": array(None, optional=True)}
+CONDITIONS: dict[str, Any] = {"conditions": names(bind="nc"), "center": array("nc"),
+                              "spread": array("nc", positive=True), "B": array("d", None), "phi_mean": array(None),
+                              "condition_range": array("nc", 2)}
+
+
+def _nominal_variation(nv: Any, channels: list, ctx: Context) -> int:
+    """Check the nominal-variation block; returns the number of condition channels."""
+    if not isinstance(nv, dict):
+        raise ctx.fail("nominal_variation", f"must be an object, not {type(nv).__name__}")
+    _apply(NOMINAL_VARIATION, nv, "nominal_variation", ctx)
+    if not nv.get("conditions"):
+        return 0
+    _apply(CONDITIONS, nv, "nominal_variation", ctx)
+    cond = nv["conditions"]
+    if not set(cond) <= set(channels) or len(cond) >= len(channels):
+        raise ctx.fail("nominal_variation.conditions", "must name channels of the signature, leaving one to monitor")
+    if len(nv["B"][0]) != 2 * len(cond) or len(nv["phi_mean"]) != 2 * len(cond):
+        raise ctx.fail("nominal_variation.B", f"must have {2 * len(cond)} columns (two per condition channel)")
+    return len(cond)
+
+
 def validate(doc: Any, *, file: str | None = None) -> None:
     """Check a parsed signature document against :data:`SCHEMA`; one-line :class:`SignatureError` if not."""
     _scan(doc, file)
@@ -303,6 +327,8 @@ def validate(doc: Any, *, file: str | None = None) -> None:
     if not isinstance(doc, dict):
         raise ctx.fail("", "not a signature (not a JSON object)")
     _apply(SCHEMA, doc, "", ctx)
+    if doc.get("nominal_variation") is not None:  # the features see the monitored channels only
+        ctx.dims["p"] -= _nominal_variation(doc["nominal_variation"], doc["channels"], ctx)
     L, K, p = ctx.dims["L"], ctx.dims["K"], ctx.dims["p"]
     ctx.dims["pL"] = p * L
     feature = doc["config"]["feature"]
