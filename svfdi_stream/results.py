@@ -44,6 +44,13 @@ class ModeShift:
                 "score": float(self.score)}
 
 
+def describe_modes(modes: Sequence[ModeShift], top: int = 2) -> str:
+    """The text of an alarm's modal isolation, shared by the sinks ("" without modes)."""
+    return "; modes: " + ", ".join(
+        f"mode {m.mode} ({m.frequency_hz:.3g} Hz) frequency {m.frequency_shift:+.2%} damping {m.damping_shift:+.0%}"
+        f" (score {m.score:.2f})" for m in modes[:top]) if modes else ""
+
+
 @dataclass(frozen=True)
 class AlarmEvent:
     """An alarm raised or cleared at window ``window`` (time ``t_ns``).

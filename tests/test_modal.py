@@ -47,6 +47,23 @@ def test_an_alarm_names_the_moved_mode(modal_sig):
     assert raised[0].modes and raised[0].modes[0].mode == a["modes_at_raise"][0]["mode"]
 
 
+def test_modes_reach_the_output_recording_and_its_log(modal_sig, tmp_path):
+    from svfdi_stream.io.output import OutputRecording, read_output
+    from svfdi_stream.sinks.foxglove import alarm_text
+
+    run = simulate(PLANT, duration_s=900, seed=32, fault=Fault("k3", -0.10, 200.0))
+    up = Monitor(modal_sig).update(run.y, run.t_ns)
+    raised = [e for e in up.events if e.kind == "raised"][0]
+    path = tmp_path / "out.mcap"
+    with OutputRecording(path, channels=PLANT.channels, rank=modal_sig.config.rank) as out:
+        out.on_windows(up.windows)
+        out.on_event(raised)
+    got = read_output(path)
+    assert got.alarms[0].modes == raised.modes
+    text = f"mode {raised.modes[0].mode} ({raised.modes[0].frequency_hz:.3g} Hz)"
+    assert text in got.log[0]["message"] and text in alarm_text(raised)
+
+
 def test_learn_warns_with_numbers_when_a_change_would_be_slow(modal_sig):
     info = modal_sig.thresholds["tests"]["accumulated"]
     from svfdi_stream.detect.accumulate import whitening, AccumulatedGLR

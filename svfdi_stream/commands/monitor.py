@@ -75,6 +75,10 @@ class _Printer:
             if event.kind == "raised" or self._open is None:
                 self._open = {"raised_s": t_s, "cleared_s": None, "onset_s": onset_s,
                               "statistic": float(event.statistic), "isolation_at_raise": iso, "isolation": iso}
+            if event.modes:  # modal isolation: the same fields as replay --json
+                modes = [m.to_json() for m in event.modes]
+                self._open.setdefault("modes_at_raise", modes)
+                self._open["modes"] = modes
             alarm = dict(self._open, isolation=iso)
             if event.kind == "cleared":
                 alarm["cleared_s"] = t_s

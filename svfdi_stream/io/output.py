@@ -36,7 +36,7 @@ import numpy as np
 from svfdi_stream import __version__
 from svfdi_stream.errors import ConfigError, RecordingError
 from svfdi_stream.io.schema import ALARM, STREAM_EVENT, WINDOW, message_class, schema_data, timestamp
-from svfdi_stream.results import AlarmEvent, Hypothesis, StreamEvent, WindowBatch
+from svfdi_stream.results import AlarmEvent, Hypothesis, ModeShift, StreamEvent, WindowBatch, describe_modes
 
 WINDOWS_TOPIC = "/svfdi/windows"
 ALARMS_TOPIC = "/svfdi/alarms"
@@ -206,17 +206,21 @@ class OutputRecording:
             msg.timestamp.seconds, msg.timestamp.nanos = sec, nsec
             for h in event.isolation:
                 msg.isolation.add(parameter=h.parameter, score=float(h.score), drift=float(h.drift))
+            for m in event.modes:
+                msg.modes.add(mode=int(m.mode), frequency_hz=float(m.frequency_hz),
+                              frequency_shift=float(m.frequency_shift), damping_shift=float(m.damping_shift),
+                              score=float(m.score))
             self._writer.add_message(channel_id=self._ch_alarms, log_time=lt, publish_time=lt,
                                      data=msg.SerializeToString(), sequence=self.alarms)
             self.alarms += 1
             if event.kind == "raised":
                 level = self._LogLevel.Warning
                 text = (f"alarm raised at window {event.window}: statistic {event.statistic:.4g} > threshold "
-                        f"{event.threshold:.4g}; {_describe_isolation(event.isolation)}")
+                        f"{event.threshold:.4g}; {_describe_isolation(event.isolation)}{describe_modes(event.modes)}")
             else:
                 level = self._LogLevel.Info
                 text = (f"alarm cleared at window {event.window}: statistic {event.statistic:.4g} <= threshold "
-                        f"{event.threshold:.4g}; {_describe_isolation(event.isolation)}")
+                        f"{event.threshold:.4g}; {_describe_isolation(event.isolation)}{describe_modes(event.modes)}")
             self._log(lt, sec, nsec, level, text, "svfdi.monitor")
         else:
             msg = self._Event(kind=event.kind, t_ns=int(event.t_ns), message=event.message)
@@ -311,7 +315,9 @@ def read_output(path: str | os.PathLike) -> Output:
                     alarms.append(AlarmEvent(
                         kind=m.kind, t_ns=m.t_ns, window=m.window, statistic=m.statistic, threshold=m.threshold,
                         onset_ns=m.onset_ns if m.has_onset else None,
-                        isolation=tuple(Hypothesis(h.parameter, h.score, h.drift) for h in m.isolation)))
+                        isolation=tuple(Hypothesis(h.parameter, h.score, h.drift) for h in m.isolation),
+                        modes=tuple(ModeShift(x.mode, x.frequency_hz, x.frequency_shift, x.damping_shift, x.score)
+                                    for x in m.modes)))
                 elif channel.topic == EVENTS_TOPIC:
                     m = Event.FromString(message.data)
                     events.append(StreamEvent(kind=m.kind, t_ns=m.t_ns, message=m.message))

@@ -94,6 +94,17 @@ def outputs_file() -> descriptor_pb2.FileDescriptorProto:
     )
     _message(
         fdp,
+        "ModeShift",
+        [
+            ("mode", 1, _F.TYPE_INT64, False),
+            ("frequency_hz", 2, _F.TYPE_DOUBLE, False),
+            ("frequency_shift", 3, _F.TYPE_DOUBLE, False),
+            ("damping_shift", 4, _F.TYPE_DOUBLE, False),
+            ("score", 5, _F.TYPE_DOUBLE, False),
+        ],
+    )
+    _message(
+        fdp,
         "Alarm",
         [
             ("timestamp", 1, ts[0], False, ts[1]),
@@ -105,6 +116,7 @@ def outputs_file() -> descriptor_pb2.FileDescriptorProto:
             ("onset_ns", 7, _F.TYPE_INT64, False),
             ("has_onset", 8, _F.TYPE_BOOL, False),
             ("isolation", 9, _F.TYPE_MESSAGE, True, ".svfdi.Hypothesis"),
+            ("modes", 10, _F.TYPE_MESSAGE, True, ".svfdi.ModeShift"),
         ],
     )
     _message(

@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from svfdi_stream.errors import ConfigError, SvfdiError
-from svfdi_stream.results import AlarmEvent, Hypothesis, StreamEvent, WindowBatch
+from svfdi_stream.results import AlarmEvent, Hypothesis, StreamEvent, WindowBatch, describe_modes
 
 WINDOWS_TOPIC = "/svfdi/windows"
 LOG_TOPIC = "/svfdi/log"
@@ -75,7 +75,7 @@ def alarm_text(event: AlarmEvent) -> str:
     else:
         rel = "<="
     return (f"alarm {event.kind} at window {event.window}: statistic {event.statistic:.4g} {rel} threshold "
-            f"{event.threshold:.4g}; {describe_isolation(event.isolation)}")
+            f"{event.threshold:.4g}; {describe_isolation(event.isolation)}{describe_modes(event.modes)}")
 
 
 class FoxgloveSink:

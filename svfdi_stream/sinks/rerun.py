@@ -51,7 +51,7 @@ from svfdi_stream.sinks.rerun_viewer import (
     wait_for_port,
     web_viewer_url,
 )
-from svfdi_stream.results import AlarmEvent, StreamEvent, WindowBatch
+from svfdi_stream.results import AlarmEvent, StreamEvent, WindowBatch, describe_modes
 
 Mode = Literal["save", "spawn", "serve", "connect"]
 MODES: tuple[str, ...] = ("save", "spawn", "serve", "connect")
@@ -448,11 +448,13 @@ class RerunSink:
             onset = "" if event.onset_ns is None else f"; onset ≈ {(event.onset_ns - t0) / 1e9:.1f} s"
             if event.kind == "raised":
                 text = (f"ALARM raised at {at:.1f} s (window {event.window}): statistic {event.statistic:.3g} "
-                        f"> threshold {event.threshold:.3g}{onset}; isolation: {_format_isolation(event.isolation)}")
+                        f"> threshold {event.threshold:.3g}{onset}; isolation: {_format_isolation(event.isolation)}"
+                        f"{describe_modes(event.modes)}")
                 level = rr.TextLogLevel.WARN
             else:
                 text = (f"Alarm cleared at {at:.1f} s (window {event.window}): statistic {event.statistic:.3g} "
-                        f"≤ threshold {event.threshold:.3g}{onset}; isolation: {_format_isolation(event.isolation)}")
+                        f"≤ threshold {event.threshold:.3g}{onset}; isolation: {_format_isolation(event.isolation)}"
+                        f"{describe_modes(event.modes)}")
                 level = rr.TextLogLevel.INFO
             entity = ENTITY_ALARM_LOG
         else:
