@@ -2,11 +2,12 @@
 
 Per plant (chain4 and :data:`svfdi_stream.models.random_plants.BENCHMARK_PLANTS`: four masses with spread
 modes and lighter damping, five masses with a cross spring and three clustered modes), 100 Hz, 40 dB,
-ambient excitation, one hour of nominal data (seed 101), the auto-configuration with a hop of 2 s (1 s in
+ambient excitation, one hour of nominal data (seed 101), the auto-configuration with a hop of 4 s (1 s in
 ``--quick``):
 
 - two signatures, both with the accumulated GLR calibrated for 1 false alarm per 24 h (held-out windows
-  and 24 surrogate nominal hours): *labelled* (one -5 % recording of every spring, 1800 s, seeds 401+)
+  and 12 surrogate nominal hours; the default of ``learn`` is 24): *labelled* (one -5 % recording of every
+  spring, 1800 s, seeds 401+)
   and *modal* (no model, no labels: the modes identified from the nominal hour);
 - fault runs (simulated once, replayed through both signatures): every spring -5 % at 300 s, runs of
   900 s, seeds 60000 + 1000 · plant + 10 · spring + repeat (never used for anything else);
@@ -98,13 +99,46 @@ def learn(task: dict) -> dict:
     return out
 
 
-def _score(sig, sim, onset_s: float | None) -> dict[str, Any]:
+class _Cached:
+    """A feature extractor whose one ``update`` returns features already computed by an extractor of the
+    same configuration and reference (both signatures of a plant share them: the same nominal hour)."""
+
+    def __init__(self, feature, feats) -> None:
+        self._f, self._x = feature, feats
+
+    def update(self, y):
+        return self._x
+
+    def __getattr__(self, name):
+        return getattr(self._f, name)
+
+
+def _features(sigs: dict, y) -> dict:
+    """Per signature the extractor to use: one feature pass for all signatures that share config and reference."""
+    out, done = {}, []
+    for kind, sig in sigs.items():
+        same = [f for s, f in done if s.config == sig.config and s.reference == sig.reference]
+        if same:
+            out[kind] = same[0]
+        else:
+            f = sig.make_feature()
+            t0 = time.perf_counter()
+            f = _Cached(f, f.update(y))
+            f.cost_s = time.perf_counter() - t0
+            out[kind] = f
+            done.append((sig, f))
+    return out
+
+
+def _score(sig, sim, onset_s: float | None, feature=None) -> dict[str, Any]:
     from svfdi_stream.detect.monitor import Monitor
 
     mon = Monitor(sig)
+    if feature is not None:
+        mon._feature = feature
     t0 = time.perf_counter()
     up = mon.update(sim.y, sim.t_ns)
-    cost = time.perf_counter() - t0
+    cost = time.perf_counter() - t0 + (0.0 if feature is None else feature.cost_s)
     alarms = mon.summary(int(sim.t_ns[0]))["alarms"]
     out: dict[str, Any] = {"alarms": len(alarms), "windows": len(up.windows), "cost_s": cost}
     if onset_s is None:
@@ -134,8 +168,9 @@ def fault_task(task: dict) -> list[dict]:
     for rep in range(task["repeats"]):
         seed = task["seed"] + rep
         sim = _sim(task["plant"], duration_s=RUN_S, seed=seed, fault=Fault(task["spring"], DRIFT, ONSET_S))
+        feats = _features(sigs, sim.y)
         for kind, sig in sigs.items():
-            r = _score(sig, sim, ONSET_S)
+            r = _score(sig, sim, ONSET_S, feats[kind])
             out.append({"plant": task["plant"], "signature": kind, "spring": task["spring"], "seed": seed,
                         "moved_modes": task["moved"], **r})
     return out
@@ -149,9 +184,10 @@ def nominal_task(task: dict) -> list[dict]:
     for h in range(task["hours"]):
         seed = task["seed"] + h
         sim = _sim(task["plant"], duration_s=3600.0, seed=seed, force_std=task["force_std"])
+        feats = _features(sigs, sim.y)
         for kind, sig in sigs.items():
             out.append({"plant": task["plant"], "signature": kind, "force_std": task["force_std"], "seed": seed,
-                        "hours": 1.0, **_score(sig, sim, None)})
+                        "hours": 1.0, **_score(sig, sim, None, feats[kind])})
     return out
 
 
@@ -159,9 +195,9 @@ def plan(quick: bool) -> dict:
     if quick:
         return {"plants": ("rand-spread",), "repeats": 2, "nominal_hours": 2, "level_hours": 1,
                 "surrogate_hours": 6.0, "nominal_s": 3600.0, "labelled_s": 1800.0, "hop_s": 1.0}
-    # a 2 s hop (not 1 s) halves the cost on a shared 2-core machine; the delay grows by about a second
-    return {"plants": PLANTS, "repeats": 5, "nominal_hours": 24, "level_hours": 2, "surrogate_hours": 24.0,
-            "nominal_s": 3600.0, "labelled_s": 1800.0, "hop_s": 2.0}
+    # a 4 s hop (not 1 s) and 12 surrogate hours (not the default 24): the cost fits a shared 2-core machine
+    return {"plants": PLANTS, "repeats": 4, "nominal_hours": 24, "level_hours": 2, "surrogate_hours": 12.0,
+            "nominal_s": 3600.0, "labelled_s": 1800.0, "hop_s": 4.0}
 
 
 def run(pool, quick: bool, tmp: Path) -> dict:
@@ -267,12 +303,14 @@ def markdown(rep: dict) -> list[str]:
         L.append(f"| {key} | {e['runs']} | {e['detected']} | {_f(d['median'])} | {_f(d['p90'])} | {_f(d['max'])} | "
                  f"{e['within_150_s']} | {top} | {drift} | {named} |")
     L += ["", "### Calibration (fresh nominal runs; target 1 false alarm per 24 h)", "",
-          "| plant / directions | threshold | surrogate h | nominal h | alarms | realised per 24 h | ×2 level: alarms / h "
-          "| ×0.5 level: alarms / h | alarms before onset | µs per window |", "|---|---|---|---|---|---|---|---|---|---|"]
+          "| plant / directions | threshold | surrogate h | nominal h | alarms | realised per 24 h "
+          "| ×2 level: alarms / h | ×0.5 level: alarms / h | alarms before onset | µs per window |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
     for key, e in S.items():
         n1, n2, n5 = e["nominal_x1"], e["nominal_x2"], e["nominal_x0.5"]
         L.append(f"| {key} | {e['threshold']:.2f} | {e['surrogate_hours']:.0f} | {n1['hours']:.0f} | {n1['alarms']} | "
-                 f"{_f(n1['per_24h'], '{:.2f}')} | {n2['alarms']} / {n2['hours']:.0f} | {n5['alarms']} / {n5['hours']:.0f} | "
+                 f"{_f(n1['per_24h'], '{:.2f}')} | {n2['alarms']} / {n2['hours']:.0f} | "
+                 f"{n5['alarms']} / {n5['hours']:.0f} | "
                  f"{e['alarms_before_onset']} | {_f(e['cost_per_window_us'])} |")
     L.append("")
     return L

@@ -66,7 +66,7 @@ def test_modes_reach_the_output_recording_and_its_log(modal_sig, tmp_path):
 
 def test_learn_warns_with_numbers_when_a_change_would_be_slow(modal_sig):
     info = modal_sig.thresholds["tests"]["accumulated"]
-    from svfdi_stream.detect.accumulate import whitening, AccumulatedGLR
+    from svfdi_stream.detect.accumulate import AccumulatedGLR, whitening
 
     W = whitening(modal_sig.modal.J, modal_sig.precision, AccumulatedGLR.from_json(info["test"]).groups)
     quick = power_diagnostics(modal_sig.config, info, W, None, modal_sig.modal, warn_s=1e9)["power"]

@@ -132,7 +132,8 @@ CASES = [
     ("negative long-run variance", "modal", [(("thresholds", "tests", "accumulated", "test", "lrv", 0, 0), -1.0)],
      ["thresholds.tests.accumulated.test.lrv", "positive"]),
     ("modal basis without modes", "modal", [(("modal",), _DELETE)], ["thresholds.tests.accumulated.basis", "modal"]),
-    ("modal frequency not positive", "modal", [(("modal", "frequency_hz", 0), -0.3)], ["modal.frequency_hz", "positive"]),
+    ("modal frequency not positive", "modal", [(("modal", "frequency_hz", 0), -0.3)],
+     ["modal.frequency_hz", "positive"]),
     ("modal directions of the wrong width", "modal", "short modal J", ["modal.J", "shape"]),
 ]
 

@@ -5,10 +5,11 @@ well under 1 %); the evidence since the change starts grows with its duration. P
 projects the deviation e = x - μ onto the fault hypotheses: hypothesis h is a basis J_h (d × k_h) of fault
 directions (one parameter: k = 1; the modal subspace: one column per mode frequency and per mode damping;
 one mode: its two columns), and w_h = R_h⁻ᵀ J_hᵀ P e with R_hᵀ R_h = J_hᵀ P J_h, so that w_h has identity
-covariance in one nominal window; it is clipped per component to ±6 nominal standard deviations (±3 for the heavier-tailed
-modal projections), a Huber-type guard: one window whose subspace a weakly excited mode tilts must not
-look like minutes of evidence, while a persistent shift of a few standard deviations passes. Over the last
-ℓ windows (ℓ from a geometric set of candidate lengths, 1 window to ~10 min) the mean w̄_h(ℓ) has, per component c, the variance
+covariance in one nominal window; it is clipped per component to ±6 nominal standard deviations (±3 for
+the heavier-tailed modal projections), a Huber-type guard: one window whose subspace a weakly excited
+mode tilts must not look like minutes of evidence, while a persistent shift of a few standard deviations
+passes. Over the last ℓ windows (ℓ from a geometric set of candidate lengths, 1 window to ~10 min) the
+mean w̄_h(ℓ) has, per component c, the variance
 
     v_c(ℓ) = γ_c(ℓ) / ℓ + b_c,     γ_c(ℓ) = Σ_(|k|<ℓ) (1 - |k|/ℓ) ρ_c(k)
 
@@ -206,7 +207,8 @@ def power_diagnostics(cfg, info: dict, W: np.ndarray, directions, modal, *, drif
         out["time_to_detect_s"] = {"frequency_shift": frequency_shift, "per_mode": times}
     warnings = []
     for what, t in slow:
-        when = f"about {t:.0f} s" if t is not None else f"longer than {acc.lengths.max() * cfg.hop_s + cfg.window_s:.0f} s"
+        longest = acc.lengths.max() * cfg.hop_s + cfg.window_s
+        when = f"about {t:.0f} s" if t is not None else f"longer than {longest:.0f} s"
         warnings.append(f"{what} would take {when} to detect (more than {warn_s:.0f} s): more nominal data "
                         "(a long accumulation meets the error of the nominal mean), more sensors"
                         + (", or a model / labelled recordings (--model, --fault-recording)" if directions is None

@@ -77,7 +77,8 @@ def calibrate_threshold(values: Sequence[np.ndarray], *, alarms_per_hour: float,
     return info
 
 
-def calibrate_accumulated(*, make_feature: Callable[[], Any], segments: Sequence[np.ndarray], nominal_w: Sequence[np.ndarray],
+def calibrate_accumulated(*, make_feature: Callable[[], Any], segments: Sequence[np.ndarray],
+                          nominal_w: Sequence[np.ndarray],
                           held_out_w: Sequence[np.ndarray], mean: np.ndarray, W: np.ndarray, groups: list[list[int]],
                           hop_s: float, rate_hz: float, alarms_per_hour: float, run: int, surrogate_hours: float,
                           basis: str = "directions", seed: int = SURROGATE_SEED) -> dict:

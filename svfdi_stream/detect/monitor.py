@@ -1,16 +1,19 @@
 """The streaming monitor: features → calibrated tests → alarm state → isolation, per window.
 
-Per window the monitor computes the feature (see :mod:`svfdi_stream.detect.features`), the omnibus T², the
-directional GLR (when the signature has fault directions) and a CUSUM: two-sided per fault direction on the
-standardised projections when there are directions, else over T². Each test is thresholded at its own
-calibrated threshold; the window's ``statistic`` is the largest ratio statistic / threshold over the
-tests, so ``threshold`` is 1. The alarm state machine raises after ``raise_windows`` consecutive windows at
-or above 1 (at once when the CUSUM is above its threshold: its build-up is its own minimum duration) and
-clears after ``clear_windows`` consecutive windows below ``clear_ratio``. The onset estimate
+Per window the monitor computes the feature (see :mod:`svfdi_stream.detect.features`), the omnibus T² and,
+for a version-2 signature with fault or modal directions, the GLR accumulated since a candidate onset
+(:mod:`svfdi_stream.detect.accumulate`; its winning length gives the onset estimate). Version-1 signatures
+(and signatures without directions) have instead the directional GLR and a CUSUM: two-sided per fault
+direction on the standardised projections when there are directions, else over T². Each test is
+thresholded at its own calibrated threshold; the window's ``statistic`` is the largest ratio statistic /
+threshold over the tests, so ``threshold`` is 1. The alarm state machine raises after ``raise_windows``
+consecutive windows at or above 1 (at once when the CUSUM or the accumulated GLR is above its threshold:
+its build-up is its own minimum duration) and clears after ``clear_windows`` consecutive windows below ``clear_ratio``. The onset estimate
 is the end of the last window at which the CUSUM (for the directional one: the sum that is largest) was at
 zero before the raise. The isolation ranks the parameters on the feature pooled over every window that
 starts at or after the onset (all windows since the onset when none does yet), at the raise and again at
-every window while the alarm is raised.
+every window while the alarm is raised; with modal directions it also fits the modes' frequency and
+damping shifts there (:func:`svfdi_stream.detect.modal.rank_modes`).
 
 With nominal variation in the signature (:mod:`svfdi_stream.detect.nuisance`), the condition channels are
 split off the input, each window's feature is corrected to the nominal conditions, every test and the

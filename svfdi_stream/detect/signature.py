@@ -17,7 +17,13 @@ Learning (:meth:`Signature.learn`) from one or more nominal segments (n_i × p a
    moment-matched scaled χ² when too few), the extremal index θ (exceedance clusters per exceedance, from
    the held-out sequence) and the windows per hour give the threshold with
    P(exceed) = F_s / (windows per hour · θ) for the share F_s of ``false_alarms_per_hour`` of statistic s;
-5. fault directions (model or labelled recordings), their detectability and isolability.
+5. fault directions (model or labelled recordings), their detectability and isolability; for the subspace
+   feature also modal directions (:mod:`svfdi_stream.detect.modal`, model-free);
+6. version 2: with fault directions (else the modal ones) the omnibus T² keeps a fifth of the false-alarm
+   budget and the accumulated GLR (:mod:`svfdi_stream.detect.accumulate`) the rest, calibrated on the
+   held-out windows and on surrogate nominal hours (:mod:`svfdi_stream.detect.calibration`); the per-window
+   GLR and CUSUM of step 4 remain for ``test="window"`` and for signatures without any directions; the
+   diagnostics say how long a 5 % drift (a 1 % frequency shift) would take to detect, and warn above 5 min.
 
 The file is JSON with ``"format": "svfdi-signature"`` and a ``"version"``; newer versions and foreign files
 are refused with :class:`~svfdi_stream.errors.SignatureError` naming the file.
@@ -36,13 +42,11 @@ from typing import Any
 import numpy as np
 from scipy import stats as _st
 
-from svfdi_stream.detect.autoconfig import Config, auto_configure
 from svfdi_stream.detect import signature_schema
 from svfdi_stream.detect.accumulate import power_diagnostics, whitening
+from svfdi_stream.detect.autoconfig import Config, auto_configure
 from svfdi_stream.detect.calibration import calibrate_accumulated, calibrate_threshold
 from svfdi_stream.detect.comparator import Cusum, DirectionalCusum
-from svfdi_stream.detect.modal import ModalDirections, modal_directions
-from svfdi_stream.errors import ConfigError, DataError, SignatureError
 from svfdi_stream.detect.features import (
     Decimator,
     SingularValueFeature,
@@ -57,7 +61,9 @@ from svfdi_stream.detect.isolation import (
     labelled_directions,
     model_directions,
 )
+from svfdi_stream.detect.modal import ModalDirections, modal_directions
 from svfdi_stream.detect.nuisance import ConditionWindows, NominalVariation
+from svfdi_stream.errors import ConfigError, DataError, SignatureError
 
 FORMAT = "svfdi-signature"
 VERSION = 2  # 2: accumulated GLR, modal directions ("modal"); version-1 files are still read

@@ -6,8 +6,9 @@ and between neighbours (log-uniform), optionally a cross spring that skips a mas
 proportional to their springs with a random factor (stiffness-proportional damping, so the damping ratio
 grows with frequency, times the random scatter); the whole plant is then rescaled in time so that its
 lowest mode sits at ``lowest_hz`` and its dampers so that the lowest mode's damping ratio is
-``damping``. ``modes`` asks for spread modes (highest / lowest 4-7, neighbours ≥ 15 % apart) or clustered ones (two modes within
-2-8 % of each other); draws are repeated, from the same seeded generator, until the request is met.
+``damping``. ``modes`` asks for spread modes (highest / lowest 4-7, neighbours ≥ 15 % apart) or clustered
+ones (two modes within 2-8 % of each other); draws are repeated, from the same seeded generator, until
+the request is met.
 
 >>> p = random_plant(1, modes="clustered")
 >>> f = p.modes().frequency_hz

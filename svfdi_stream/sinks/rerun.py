@@ -40,6 +40,7 @@ from typing import Literal
 import numpy as np
 
 from svfdi_stream.errors import ConfigError, DataError
+from svfdi_stream.results import AlarmEvent, StreamEvent, WindowBatch, describe_modes
 from svfdi_stream.sinks.rerun_viewer import (
     ViewerError,
     free_port,
@@ -51,7 +52,6 @@ from svfdi_stream.sinks.rerun_viewer import (
     wait_for_port,
     web_viewer_url,
 )
-from svfdi_stream.results import AlarmEvent, StreamEvent, WindowBatch, describe_modes
 
 Mode = Literal["save", "spawn", "serve", "connect"]
 MODES: tuple[str, ...] = ("save", "spawn", "serve", "connect")
