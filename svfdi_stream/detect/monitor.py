@@ -10,9 +10,9 @@ threshold over the tests, so ``threshold`` is 1. The alarm state machine raises 
 consecutive windows at or above 1 (at once when the CUSUM or the accumulated GLR is above its threshold:
 its build-up is its own minimum duration) and clears after ``clear_windows`` consecutive windows below
 ``clear_ratio``. The onset estimate is the end of the last window at which the CUSUM (for the directional
-one: the sum that is largest) was at zero before the raise. The isolation ranks the parameters on the feature pooled over every window that
-starts at or after the onset (all windows since the onset when none does yet), at the raise and again at
-every window while the alarm is raised; with modal directions it also fits the modes' frequency and
+one: the sum that is largest) was at zero before the raise. The isolation ranks the parameters on the
+feature pooled over every window that starts at or after the onset (all windows since the onset when none
+does yet), at the raise and again at every window while the alarm is raised; with modal directions it also fits the modes' frequency and
 damping shifts there (:func:`svfdi_stream.detect.modal.rank_modes`).
 
 With nominal variation in the signature (:mod:`svfdi_stream.detect.nuisance`), the condition channels are
