@@ -12,8 +12,8 @@ its build-up is its own minimum duration) and clears after ``clear_windows`` con
 ``clear_ratio``. The onset estimate is the end of the last window at which the CUSUM (for the directional
 one: the sum that is largest) was at zero before the raise. The isolation ranks the parameters on the
 feature pooled over every window that starts at or after the onset (all windows since the onset when none
-does yet), at the raise and again at every window while the alarm is raised; with modal directions it also fits the modes' frequency and
-damping shifts there (:func:`svfdi_stream.detect.modal.rank_modes`).
+does yet), at the raise and again at every window while the alarm is raised; with modal directions it
+also fits the modes' frequency and damping shifts there (:func:`svfdi_stream.detect.modal.rank_modes`).
 
 With nominal variation in the signature (:mod:`svfdi_stream.detect.nuisance`), the condition channels are
 split off the input, each window's feature is corrected to the nominal conditions, every test and the
