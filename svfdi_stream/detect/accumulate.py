@@ -5,9 +5,9 @@ well under 1 %); the evidence since the change starts grows with its duration. P
 projects the deviation e = x - μ onto the fault hypotheses: hypothesis h is a basis J_h (d × k_h) of fault
 directions (one parameter: k = 1; the modal subspace: one column per mode frequency and per mode damping;
 one mode: its two columns), and w_h = R_h⁻ᵀ J_hᵀ P e with R_hᵀ R_h = J_hᵀ P J_h, so that w_h has identity
-covariance in one nominal window; it is clipped per component to ±6 nominal standard deviations (±3 for
-the heavier-tailed modal projections), a Huber-type guard: one window whose subspace a weakly excited
-mode tilts must not look like minutes of evidence, while a persistent shift of a few standard deviations
+covariance in one nominal window; the heavier-tailed modal projections are clipped per component to ±3
+nominal standard deviations, a Huber-type guard: one window whose subspace a weakly excited mode tilts
+must not look like minutes of evidence, while a persistent shift of a fraction of a standard deviation
 passes. Over the last ℓ windows (ℓ from a geometric set of candidate lengths, 1 window to ~10 min) the
 mean w̄_h(ℓ) has, per component c, the variance
 
@@ -151,7 +151,8 @@ class AccumulatedGLR:
 
     def to_json(self) -> dict:
         return {"groups": self.groups, "lengths": self.lengths.tolist(), "lrv": self.lrv.tolist(),
-                "bias_var": self.bias_var.tolist(), "clip": self.clip.tolist()}
+                "bias_var": self.bias_var.tolist(),
+                "clip": None if np.all(np.isinf(self.clip)) else self.clip.tolist()}
 
     @staticmethod
     def from_json(d: dict) -> AccumulatedGLR:

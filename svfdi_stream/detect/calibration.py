@@ -23,11 +23,12 @@ from svfdi_stream.errors import DataError
 __all__ = ["calibrate_threshold", "calibrate_accumulated"]
 
 SURROGATE_SEED = 20231
-# per-window projections are clipped at this many nominal standard deviations: parameter directions (a 5 %
-# drift moves one window by ~4-6 sd, which a lower clip would cut) and the modal subspace (its projections
-# have much heavier tails: a held-out maximum of χ²(8) ≈ 48 on one chain4 hour; a clip at 6 sd left a
-# threshold of 58 there, at 3 sd 16)
-CLIP_SD = {"directions": 6.0, "modal": 3.0}
+# per-window projections are clipped at this many nominal standard deviations: not the parameter directions
+# (a 5 % drift moves one window by ~4-6 sd, and the first windows after an abrupt change further: a clip at
+# 6 sd slowed chain4 detections from 13-101 s to 27-91 s) but the modal subspace, whose projections have
+# much heavier tails (a held-out maximum of χ²(8) ≈ 48 on one chain4 hour; a clip at 6 sd left a threshold
+# of 58 there, at 3 sd 16)
+CLIP_SD = {"directions": np.inf, "modal": 3.0}
 
 
 def _extremal_index(values: np.ndarray, level: float, run: int) -> float:
@@ -87,7 +88,8 @@ def calibrate_accumulated(*, make_feature: Callable[[], Any], segments: Sequence
     ``nominal_w``: whitened projections of every nominal window under the final mean and precision (the
     long-run variances are estimated on them and on the surrogate windows); ``held_out_w``: the
     cross-fitted held-out windows' projections; ``segments``: the raw nominal segments the surrogates are
-    drawn from. Each surrogate hour gets a constant offset drawn from the nominal mean's error variance.
+    drawn from, with random amplitudes as well as phases (``fresh``: each surrogate hour's mean departs from
+    the nominal mean as a fresh hour's does).
     """
     from svfdi_stream.detect.accumulate import AccumulatedGLR, candidate_lengths, long_run_variance
     from svfdi_stream.detect.surrogate import phase_surrogates
@@ -96,7 +98,8 @@ def calibrate_accumulated(*, make_feature: Callable[[], Any], segments: Sequence
     n_nominal = int(sum(len(w) for w in nominal_w))
     sur_w: list[np.ndarray] = []
     if surrogate_hours > 0:
-        for y in phase_surrogates(segments, samples=int(surrogate_hours * 3600.0 * rate_hz), seed=seed):
+        for y in phase_surrogates(segments, samples=int(surrogate_hours * 3600.0 * rate_hz), seed=seed,
+                                  fresh=True):
             x = make_feature().update(y)
             if len(x):
                 sur_w.append((x - mean) @ W)
@@ -105,14 +108,10 @@ def calibrate_accumulated(*, make_feature: Callable[[], Any], segments: Sequence
     lrv = long_run_variance([np.clip(w, -clip, clip) for w in list(nominal_w) + sur_w if len(w) > 1], lengths)
     bias = lrv[-1] / max(n_nominal, 1)
     acc = AccumulatedGLR(groups=groups, lengths=lengths, lrv=lrv, bias_var=bias, clip=clip)
-    rng = np.random.default_rng(seed + 1)
     seqs = []
-    for w in held_out_w:
+    for w in list(held_out_w) + sur_w:
         acc.reset()
         seqs.append(acc.update(w))
-    for w in sur_w:
-        acc.reset()
-        seqs.append(acc.update(w + rng.normal(0.0, np.sqrt(bias))[None, :]))
     info = calibrate_threshold(seqs, alarms_per_hour=alarms_per_hour, windows_per_hour=3600.0 / hop_s, run=run)
     info.update(surrogate_hours=float(sum(len(w) for w in sur_w) * hop_s / 3600.0),
                 held_out_hours=float(sum(len(w) for w in held_out_w) * hop_s / 3600.0),

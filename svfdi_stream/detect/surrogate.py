@@ -4,13 +4,17 @@ A linear plant under stationary ambient excitation gives a Gaussian output whose
 cross-spectral matrix; the features of this package are functions of output correlations only. A
 multichannel phase-randomised surrogate (Prichard & Theiler 1994: the Fourier transform of each nominal
 segment, every frequency turned by a random phase common to all channels, transformed back) keeps every
-channel's power spectrum and every cross-spectrum of the segment exactly and draws new phases, i.e. a new
+channel's power spectrum and every cross-spectrum of the segment and draws new phases, i.e. a new
 realisation of a Gaussian process with the nominal spectrum. Running the monitor over tens of such hours
 shows the tail of a statistic at rates one hour of data cannot (1 false alarm per 24 h).
 
-What a surrogate does not hold: the error of the nominal mean learned from the recording (a surrogate's
-features have the recording's mean almost exactly; the calibration adds that error explicitly, see
-:mod:`svfdi_stream.detect.accumulate`), non-Gaussian or non-stationary behaviour of the real plant.
+A surrogate with the recording's periodogram exactly would have the recording's mean feature exactly,
+while a fresh hour's periodogram differs from the recording's as two independent ones do: per bin
+I'(f) / I(f) has variance 2 to first order (both are the spectrum times independent χ²₂/2 variables).
+With ``fresh=True`` every bin (common to all channels) is also scaled by a random amplitude a(f) with
+a² ~ χ²₁ (mean 1, variance 2), so that each surrogate hour's mean feature departs from the nominal
+mean as a fresh hour's does: the error of the mean learned from one hour is part of what the calibration
+sees. What a surrogate still does not hold: non-Gaussian or non-stationary behaviour of the real plant.
 """
 
 from __future__ import annotations
@@ -23,8 +27,10 @@ from scipy.fft import irfft, rfft
 __all__ = ["phase_surrogates"]
 
 
-def phase_surrogates(segments: Sequence[np.ndarray], *, samples: int, seed: int) -> Iterator[np.ndarray]:
-    """Surrogates of the nominal ``segments`` (n_i × p), cycling through them, until ``samples`` in total.
+def phase_surrogates(segments: Sequence[np.ndarray], *, samples: int, seed: int,
+                     fresh: bool = False) -> Iterator[np.ndarray]:
+    """Surrogates of the nominal ``segments`` (n_i × p), cycling through them, until ``samples`` in total;
+    ``fresh``: random amplitudes too (see the module docstring).
 
     >>> rng = np.random.default_rng(0); y = rng.standard_normal((1000, 2)) @ [[1, 0.5], [0, 1]]
     >>> s = next(phase_surrogates([y], samples=1000, seed=1))
@@ -44,6 +50,8 @@ def phase_surrogates(segments: Sequence[np.ndarray], *, samples: int, seed: int)
         phase[0] = 1.0
         if n % 2 == 0:
             phase[-1] = 1.0  # the Nyquist bin stays real
+        if fresh:
+            phase = phase * np.abs(rng.standard_normal(F.shape[0]))
         yield irfft(F * phase[:, None], n=n, axis=0) + mean
         done += n
         i += 1
