@@ -335,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
         return _carry(args)
     if args.render:
         rep = json.loads(Path(args.render).read_text())
-        Path(args.render).with_suffix(".md").write_text(markdown(rep) + "\n")
+        Path(args.render).with_suffix(".md").write_text(carry_text(rep) if "carry" in rep else markdown(rep) + "\n")
         return 0
     t_start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmpdir:
@@ -387,10 +387,7 @@ def _carry(args) -> int:
             rep = {"quick": args.quick, "carry": carry.run(pool, args.quick, Path(tmpdir))}
     rep["elapsed_s"] = time.perf_counter() - t0
     rep["machine"] = {**machine_info(), "workers": args.workers}
-    text = "\n".join(["# Detection on plants nobody tuned for", "",
-                      f"{rep['elapsed_s'] / 60:.0f} min on {args.workers} worker processes; every number is measured.",
-                      "", *(["## Findings (read from the numbers below)", "", CARRY_FINDINGS.strip(), ""]
-                            if CARRY_FINDINGS and not args.quick else []), *carry.markdown(rep)]) + "\n"
+    text = carry_text(rep)
     if args.output:
         write_results(Path(args.output) / ("detection_carry_quick" if args.quick else "detection_carry"), rep, text)
     else:
@@ -398,7 +395,39 @@ def _carry(args) -> int:
     return 0
 
 
-CARRY_FINDINGS = ""
+def carry_text(rep: dict) -> str:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import carry
+
+    return "\n".join(["# Detection on plants nobody tuned for", "",
+                      f"{rep['elapsed_s'] / 60:.0f} min on {rep['machine']['workers']} worker processes; every "
+                      "number is measured.", "",
+                      *(["## Findings (read from the numbers below)", "", CARRY_FINDINGS.strip(), ""]
+                        if CARRY_FINDINGS and not rep["quick"] else []), *carry.markdown(rep)]) + "\n"
+
+
+# What the committed --carry run shows, written after reading it (``--render`` re-renders the markdown).
+CARRY_FINDINGS = """
+Chain4 and two seeded random plants (benchmarks/carry.py), 5 % drops of every spring, hop 4 s, the
+accumulated GLR at 1 false alarm per 24 h; seeds never used for anything else.
+
+- Labelled directions: every drop detected on all three plants; median / p90 / max delay chain4 56 / 108 /
+  120 s, rand-spread 28 / 46 / 62 s, rand-clustered 48 / 96 / 142 s: all 56 runs within 150 s (the
+  version-1 per-window tests gave a mean of 62 s on chain4 at an 11 s hop and a median of 170 s on a
+  plant like rand-spread). Top-1 isolation 56/56; drift estimate within 0.92 / 0.81 / 1.17 points.
+- Modal directions (no model, no labels; the modes identified from the nominal hour match the plant's to
+  0.5 %): 53 of 56 drops detected, median 164 / 64 / 235 s (p90 409 / 172 / 350 s); the best-scored mode
+  is one of the two whose frequency the drop moves most in 15/15, 16/16 and 19/22 alarms (latest ranking).
+- Calibration NOT met for labelled directions: 24 fresh nominal hours gave 2 (chain4), 17 (rand-spread)
+  and 4 (rand-clustered) false alarms against the target of 1; the modal signatures 0 / 3 / 0. Excitation
+  ×2 / ×0.5 (2 h each): 0 / 0 on chain4 and rand-clustered (one ×0.5 alarm with labelled directions), 2
+  and 1 ×2 alarms on rand-spread (labelled / modal). Every fresh hour of a plant shares the signature's
+  one-hour mean, so the realised rate depends on that mean's error along the directions; each surrogate
+  hour (random phases and amplitudes) draws its own such error, which calibrates a rate averaged over
+  learns rather than the rate given this learn's mean, and the normalisation of long accumulations used a
+  short-lag estimate of that error, too small for modes damped at 0.15 % (decay times of minutes).
+- Cost: 4.2-15 ms per window on the loaded shared machine (all six engineers' jobs running).
+"""
 
 
 def _rate(xs: list[bool]) -> float | None:
