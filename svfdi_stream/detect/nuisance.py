@@ -13,7 +13,11 @@ window's span): the nominal mean is a smooth function of the conditions,
 of a feature over ±2 % of frequency shift). Outside the learned range of z the quadratic term continues
 along its tangent at the nearest edge (a quadratic fitted on a range is not to be trusted beyond it; the
 line is the mildest continuation). Each window's feature is corrected to the conditions of the nominal
-mean: x ← x - B (φ(c) - φ̄).
+mean: x ← x - B (φ(c) - φ̄), and the columns of B join the nuisance directions N below: a condition
+outside the learned range then moves the feature mostly along directions the tests do not look at,
+whatever the fit would extrapolate to. This softens extrapolation, it does not make it safe: learned on
+6.4-8.8 °C only and used at 19-27 °C (chain4-other of benchmarks/environment.py), the fit alone gave 6
+false alarms in 6 h, with its directions rejected 4. The nominal data must span the conditions.
 
 **Nuisance subspace** (with or without conditions; without them it carries the whole rejection): the
 directions N (d × r) along which the nominal features move *slowly*, i.e. beyond the window-to-window
@@ -124,6 +128,9 @@ class NominalVariation:
             model._fit_subspace(Xs, d=d, run=run, hop_s=hop_s, max_rank=max_rank, factor=factor)
         else:
             model.N = np.zeros((d, 0))
+        if names:  # the condition's own directions are rejected too (no trust in extrapolation)
+            Bn = model.B / np.maximum(np.linalg.norm(model.B, axis=0), 1e-300)
+            model.N = np.hstack([Bn, model.N])
         return model
 
     def _fit_subspace(self, Xs, *, d, run, hop_s, max_rank, factor) -> None:
@@ -205,9 +212,12 @@ class NominalVariation:
             rng = ", ".join(f"{n} {a:.3g}..{b:.3g}" for n, (a, b) in zip(self.conditions, self.condition_range,
                                                                           strict=True))
             parts.append(f"reference as a quadratic function of {rng}")
-        if self.rank:
-            parts.append(f"{self.rank} direction(s) of nominal variation rejected (slow variance "
-                         + ", ".join(f"{v:.3g}" for v in self.eigenvalues[:self.rank]) + " x the noise level)")
+        slow = self.rank - 2 * len(self.conditions)
+        if self.conditions:
+            parts[-1] += f", its {2 * len(self.conditions)} direction(s) rejected"
+        if slow:
+            parts.append(f"{slow} direction(s) of slow nominal variation rejected (slow variance "
+                         + ", ".join(f"{v:.3g}" for v in self.eigenvalues[:slow]) + " x the noise level)")
         elif self.eigenvalues:
             parts.append(f"no slow nominal variation above {FACTOR:g} x the noise level "
                          f"(largest {self.eigenvalues[0]:.3g} x)")
