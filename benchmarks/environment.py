@@ -159,6 +159,12 @@ def run_plant(job: dict) -> dict:
               file=sys.stderr, flush=True)
     out["nominal"] = nominal
 
+    # the true relative frequency shift of each mode under each drop; the two most moved modes (1-based)
+    f0 = plant.modes().frequency_hz
+    moved = {}
+    for spring in job["springs"]:
+        shift = np.abs(plant.modes(plant.drifted(spring, -0.05)).frequency_hz / f0 - 1)
+        moved[spring] = [int(i) + 1 for i in np.argsort(-shift)[:2]]
     faults = []
     seed = 100
     for spring in job["springs"]:
@@ -180,6 +186,10 @@ def run_plant(job: dict) -> dict:
                                first_latest=a["isolation"][0]["parameter"] if a["isolation"] else None,
                                drift_latest=a["isolation"][0]["drift"] if a["isolation"] else None,
                                nominal_variation=a.get("nominal_variation"))
+                    if a.get("modes_at_raise"):  # model-free (modal) isolation: which mode moved, by how much
+                        m = a["modes_at_raise"][0]
+                        row.update(first_mode=m.get("mode"), first_mode_hz=m.get("frequency_hz"),
+                                   most_moved_modes=moved[spring])
                 faults.append(row)
         print(f"[{plant.name}] {spring} drops done ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
     out["faults"] = faults
@@ -234,6 +244,9 @@ def summarise(results: list[dict], names: list[str]) -> dict:
                 if has_names else None,
                 "right_spring_first_latest": int(sum(r.get("first_latest") == r["spring"] for r in det))
                 if has_names else None,
+                "named_mode_among_two_most_moved": int(sum(r["first_mode"] in r["most_moved_modes"] for r in det
+                                                           if r.get("first_mode") is not None))
+                if any(r.get("first_mode") is not None for r in det) else None,
             }
     return table
 
@@ -250,6 +263,8 @@ def report(result: dict) -> str:
         plant, name = key.split(" | ")
         names = "-" if v["right_spring_first_at_raise"] is None else \
             f"{v['right_spring_first_at_raise']} / {v['right_spring_first_latest']} of {v['detected']}"
+        if v.get("named_mode_among_two_most_moved") is not None:
+            names += f" (mode named: one of the two most moved in {v['named_mode_among_two_most_moved']})"
         delay = "-" if v["delay_median_s"] is None else f"{v['delay_median_s']:.0f} / {v['delay_max_s']:.0f}"
         lines.append(f"| {plant} | {name} | {v['false_alarms_fresh_day']:.2g} | {v['false_alarms_warm_day']:.2g} | "
                      f"{v['false_alarms_before_drops']} | {v['detected']}/{v['drops']} | {v['within_10_min']} | "
