@@ -30,9 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--field", metavar="F", help="which field holds the samples (see svfdi replay)")
     parser.add_argument("--channels", metavar="A,B,...", type=parse_channels, dest="names",
                         help="channel names when the recordings have none (see svfdi replay)")
-    parser.add_argument("--feature", choices=("auto", "sv", "subspace"), default="auto",
+    parser.add_argument("--feature", choices=("auto", "sv", "subspace", "process"), default="auto",
                         help="sv: the paper's normalised singular values (impulse data); subspace: principal "
-                             "angles to the nominal subspace (ambient data); auto: chosen from the data")
+                             "angles to the nominal subspace (ambient data); process: level, spread and "
+                             "coupling of the standardised channels (process plants); auto: chosen from the data")
     parser.add_argument("--normalise", choices=("energy", "sigma1", "raw"), default="energy",
                         help="singular-value normalisation of the sv feature (raw: none)")
     parser.add_argument("--decimate", type=int, metavar="Q", help="decimation factor (anti-alias filtered)")

@@ -3,8 +3,11 @@
 The choices (symbols as in :mod:`svfdi_stream.detect.features`):
 
 - feature: impulse-like data (spiky second differences, a decaying envelope, or an output that repeats
-  at long lags: a train of impulse responses) → the paper's singular values (``sv``); stationary ambient
-  data → the subspace tilt (``subspace``). For an impulse train the window spans whole periods and the
+  at long lags: a train of impulse responses) → the paper's singular values (``sv``); stationary data whose
+  channels sit on operating levels (median |mean| / std over :data:`OFFSET_RATIO`: pressures, flows,
+  temperatures of a process plant) → level, spread and coupling of the standardised channels
+  (``process``, :mod:`svfdi_stream.detect.process`); stationary ambient data about zero (a structure's
+  vibration) → the subspace tilt (``subspace``). For an impulse train the window spans whole periods and the
   hop is one period, so every window sees the responses at the same phase.
 - decimation Q: the highest significant frequency f_max (where 99 % of the standardised spectrum's power
   lies below) should stay under 1/8 of the decimated rate, so Q = floor(rate / (8 f_max)), at least 1.
@@ -31,7 +34,8 @@ from svfdi_stream.errors import ConfigError, DataError
 
 __all__ = ["Config", "auto_configure"]
 
-FEATURES = ("sv", "subspace")
+FEATURES = ("sv", "subspace", "process")
+OFFSET_RATIO = 3.0  # channels this many standard deviations from zero (median) are a process plant's
 
 
 @dataclass(frozen=True)
@@ -40,7 +44,7 @@ class Config:
 
     Attributes
     ----------
-    feature : "sv" or "subspace"
+    feature : "sv", "subspace" or "process"
     rate_hz : float, input sample rate
     decimate : int, Q
     rows : int, L block rows
@@ -195,14 +199,23 @@ def auto_configure(segments: list[np.ndarray], *, rate_hz: float, feature: str =
     if feature in ("auto", "sv"):
         period_s, rho = _impulse_period(segs, rate_hz)
     if feature == "auto":
-        imp, text = _impulse_like(segs)
-        if not imp and period_s is not None:
-            imp, text = True, (f"the output repeats every {period_s:.4g} s (autocorrelation {rho:.3f} at long "
-                               "lags): a train of impulse responses")
-        feature = "sv" if imp else "subspace"
+        from svfdi_stream.detect.process import offset_ratio
+
+        off = offset_ratio(segs)
+        if off > OFFSET_RATIO:  # checked first: quantised sensors make spiky second differences, not impulses
+            feature, text = "process", (f"the channels sit on operating levels (median |mean|/std {off:.3g} > "
+                                        f"{OFFSET_RATIO:g}; vibration and impulse responses swing about zero): "
+                                        "a process plant, whose faults move levels, spreads and couplings")
+        else:
+            imp, text = _impulse_like(segs)
+            if not imp and period_s is not None:
+                imp, text = True, (f"the output repeats every {period_s:.4g} s (autocorrelation {rho:.3f} at long "
+                                   "lags): a train of impulse responses")
+            feature = "sv" if imp else "subspace"
+            text = f"{text}; the channels swing about zero (median |mean|/std {off:.2g} <= {OFFSET_RATIO:g})"
         why.append(f"feature {feature}: {text}")
     elif feature not in FEATURES:
-        raise ConfigError(f"feature must be auto, sv or subspace, got {feature!r}", field="--feature")
+        raise ConfigError(f"feature must be auto, {', '.join(FEATURES)}, got {feature!r}", field="--feature")
     else:
         why.append(f"feature {feature}: given")
 
@@ -240,6 +253,9 @@ def auto_configure(segments: list[np.ndarray], *, rate_hz: float, feature: str =
     rate_d = rate_hz / decimate
     n_dec = n_total / decimate
     longest_dec = longest // decimate
+    if feature == "process":
+        return _process_config(segs, rate_hz=rate_hz, decimate=int(decimate), rows=rows, cols=cols, rank=rank,
+                               hop=hop, why=why)
 
     if rows is None:
         rows = int(np.ceil(0.6 * t_slow * rate_d))
@@ -313,4 +329,47 @@ def auto_configure(segments: list[np.ndarray], *, rate_hz: float, feature: str =
 
     cfg = Config(feature=feature, rate_hz=float(rate_hz), decimate=int(decimate), rows=int(rows), cols=int(cols),
                  rank=int(rank), hop=int(hop), normalise=normalise)
+    return replace(cfg, reason="; ".join(why))
+
+
+def _process_config(segs: list[np.ndarray], *, rate_hz: float, decimate: int, rows: int | None,
+                    cols: int | None, rank: int | None, hop: int | None, why: list[str]) -> Config:
+    """The process feature's windows: short (a fault should show within tens of samples), L = 2."""
+    p = segs[0].shape[1]
+    n_dec = sum(s.shape[0] for s in segs) // decimate
+    longest_dec = max(s.shape[0] for s in segs) // decimate
+    if rows is None:
+        rows = 2 if 2 * p <= 96 else 1
+        why.append(f"rows {rows}: each stacked sample holds the last {rows} samples (lag-{rows - 1} coupling)")
+    else:
+        why.append(f"rows {rows}: given")
+    if cols is None:
+        # at least 16 samples and 2p + 2 (one per feature), at most 1/16 of the nominal data
+        target = max(16, 2 * p + 2)
+        span = int(max(min(target, n_dec // 16, longest_dec), rows + 1))
+        cols = span - rows + 1
+        rule = "16 samples and one per feature value" if span >= target else "1/16 of the nominal data"
+        why.append(f"cols {cols}: window {span * decimate / rate_hz:.3g} s ({span} samples: {rule})")
+    else:
+        why.append(f"cols {cols}: given")
+    span = rows + cols - 1
+    if span > longest_dec:
+        raise DataError(f"nominal data too short: the longest gap-free piece has {longest_dec} samples, a window "
+                        f"needs {span}")
+    if hop is None:
+        hop = max(1, span // 6)
+        why.append(f"hop {hop}: a sixth of the window ({hop * decimate / rate_hz:.3g} s)")
+    else:
+        why.append(f"hop {hop}: given")
+    if rank is None:
+        from svfdi_stream.detect.features import Decimator
+        from svfdi_stream.detect.process import EXPLAINED, fit_process_reference
+
+        dec = [Decimator(channels=p, factor=decimate).update(s)[0] for s in segs]
+        rank = fit_process_reference(dec, rows=rows).components.shape[1]
+        why.append(f"rank {rank}: principal components explaining {EXPLAINED:.0%} of the stacked samples' variance")
+    else:
+        why.append(f"rank {rank}: given")
+    cfg = Config(feature="process", rate_hz=float(rate_hz), decimate=decimate, rows=int(rows), cols=int(cols),
+                 rank=int(rank), hop=int(hop), normalise="raw")
     return replace(cfg, reason="; ".join(why))

@@ -58,6 +58,7 @@ from svfdi_stream.detect.isolation import (
 FORMAT = "svfdi-signature"
 VERSION = 1
 DEFAULT_FALSE_ALARMS_PER_HOUR = 1.0 / 24.0
+PROCESS_CUSUM_CAP = 1.0  # the process feature's CUSUM is held at most at its threshold
 CUSUM_K = 2.0  # allowance of the directional CUSUM, in held-out standard deviations of a projection
 
 __all__ = ["Signature", "FORMAT", "VERSION", "calibrate_threshold", "shrunk_covariance"]
@@ -216,6 +217,10 @@ class Signature:
         if cfg.feature == "subspace":
             ref = fit_subspace_reference(dec, rows=cfg.rows, rank=cfg.rank)
             reference = {"kind": "subspace", **ref.to_json()}
+        elif cfg.feature == "process":
+            from svfdi_stream.detect.process import fit_process_reference
+
+            reference = {"kind": "process", **fit_process_reference(dec, rows=cfg.rows, rank=cfg.rank).to_json()}
         else:
             x = np.vstack(dec)
             sc = x.std(axis=0)
@@ -307,6 +312,8 @@ class Signature:
             cinfo.update(share=shares["cusum"], kind="omnibus", source="omnibus", center=center, spread=spread,
                          k=k)
         cinfo["threshold"] = float(max(cinfo["threshold"], 3.0))
+        if cfg.feature == "process":  # process anomalies come and go: the CUSUM must drain soon after one ends
+            cinfo["cap"] = PROCESS_CUSUM_CAP * cinfo["threshold"]
         thresholds["tests"]["cusum"] = cinfo
 
         diagnostics: dict[str, Any] = {}
@@ -403,6 +410,11 @@ class Signature:
 
 
 def _make_feature(cfg: Config, p: int, reference: dict):
+    if cfg.feature == "process":
+        from svfdi_stream.detect.process import ProcessFeature, ProcessReference
+
+        return ProcessFeature(channels=p, rows=cfg.rows, cols=cfg.cols, hop=cfg.hop, decimate=cfg.decimate,
+                              reference=ProcessReference.from_json(reference))
     if cfg.feature == "subspace":
         ref = SubspaceReference.from_json({k: v for k, v in reference.items() if k != "kind"})
         return SubspaceFeature(channels=p, rows=cfg.rows, cols=cfg.cols, hop=cfg.hop, decimate=cfg.decimate,
