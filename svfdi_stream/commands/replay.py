@@ -68,6 +68,8 @@ def format_summary(summary: dict[str, Any]) -> str:
         ranking = alarm.get("isolation") or []
         for h in ranking[:3]:
             lines.append(f"    {h['parameter']:>6s}  drift {h['drift']:+.1%}  score {h['score']:.3g}")
+        for c in (alarm.get("channels") or [])[:3]:
+            lines.append(f"    {c['channel']:>10s}  shift {c['shift']:+.4g}  score {c['score']:.3g}")
     return "\n".join(lines)
 
 

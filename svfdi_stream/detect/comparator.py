@@ -88,13 +88,16 @@ class DirectionalGLR:
 class Cusum:
     """S_t = max(0, S_(t-1) + (s_t - center) / spread - k) over the windows of statistic ``source``.
 
-    ``last_reset`` is the index (running window count) of the last window with S = 0.
+    ``last_reset`` is the index (running window count) of the last window with S = 0. With ``cap``, S is
+    held at most at ``cap`` (anomalies that come and go: the sum then drains within cap / k windows of the
+    change going away, instead of as long as it lasted).
     """
 
-    def __init__(self, *, source, center: float, spread: float, k: float = 0.5) -> None:
+    def __init__(self, *, source, center: float, spread: float, k: float = 0.5, cap: float | None = None) -> None:
         if not spread > 0:
             raise ConfigError(f"spread must be positive, got {spread}", field="spread")
         self.source, self.center, self.spread, self.k = source, float(center), float(spread), float(k)
+        self.cap = np.inf if cap is None else float(cap)
         self.value = 0.0
         self.count = 0
         self.last_reset = -1
@@ -103,7 +106,7 @@ class Cusum:
         s = self.source.update(x)
         out = np.empty(s.shape[0])
         for i, v in enumerate(s):
-            self.value = max(0.0, self.value + (v - self.center) / self.spread - self.k)
+            self.value = min(self.cap, max(0.0, self.value + (v - self.center) / self.spread - self.k))
             if self.value == 0.0:
                 self.last_reset = self.count
             out[i] = self.value
@@ -116,7 +119,7 @@ class Cusum:
 
     def step(self, s: float) -> float:
         """One window of the source statistic already computed."""
-        self.value = max(0.0, self.value + (s - self.center) / self.spread - self.k)
+        self.value = min(self.cap, max(0.0, self.value + (s - self.center) / self.spread - self.k))
         if self.value == 0.0:
             self.last_reset = self.count
         self.count += 1

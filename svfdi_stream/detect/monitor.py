@@ -51,6 +51,8 @@ class _Alarm:
     latest: tuple[Hypothesis, ...]
     cleared_ns: int | None = None
     peak: float = 0.0
+    channels_at_raise: list = field(default_factory=list)
+    channels: list = field(default_factory=list)
 
 
 class Monitor:
@@ -87,7 +89,7 @@ class Monitor:
         if c.get("kind") == "directional" and self._glr is not None:
             self._dcusum = DirectionalCusum(scale=np.asarray(c["scale"], float), k=c["k"])
         else:
-            self._cusum = Cusum(source=None, center=c["center"], spread=c["spread"], k=c["k"])
+            self._cusum = Cusum(source=None, center=c["center"], spread=c["spread"], k=c["k"], cap=c.get("cap"))
         self._h_cusum = float(c["threshold"])
         self._reset_hist: deque[int] = deque(maxlen=HISTORY_WINDOWS)  # window end times by running index
         self._state = AlarmState(raise_windows=raise_windows, clear_windows=clear_windows, clear_ratio=clear_ratio)
@@ -194,11 +196,13 @@ class Monitor:
                 onset = self._reset_t if self._reset_t is not None and self._reset_t < t else None
                 iso = self._isolate(onset, t)
                 self._open = _Alarm(t, onset, float(ratio[i]), iso, iso, peak=float(ratio[i]))
+                self._open.channels_at_raise = self._open.channels = self._moved_channels(onset)
                 self._alarms.append(self._open)
                 events.append(AlarmEvent("raised", t, int(index[i]), float(ratio[i]), 1.0, onset, iso))
             elif self._open is not None:
                 self._open.peak = max(self._open.peak, float(ratio[i]))
                 self._open.latest = self._isolate(self._open.onset_ns, t)
+                self._open.channels = self._moved_channels(self._open.onset_ns)
                 if kind == "cleared":
                     self._open.cleared_ns = t
                     events.append(AlarmEvent("cleared", t, int(index[i]), float(ratio[i]), 1.0,
@@ -215,10 +219,8 @@ class Monitor:
                             parameters=self.parameters)
         return MonitorUpdate(batch, events)
 
-    def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[Hypothesis, ...]:
-        """Rank parameters on the pool vectors of the windows since the onset."""
-        if self._dirs is None or not self._cum_hist:
-            return ()
+    def _pool_since(self, onset_ns: int | None) -> tuple[np.ndarray, np.ndarray, int]:
+        """Mean pool vector of the windows since the onset, their end times and the first one's index."""
         times = np.fromiter(self._t_hist, np.int64, len(self._t_hist))
         last = len(times) - 1
         if onset_ns is None:
@@ -229,7 +231,21 @@ class Monitor:
             first = int(full[0]) if len(full) else (int(after[0]) if len(after) else last)
         count = last - first + 1
         total = self._cum_hist[last] - (self._cum_hist[first - 1] if first > 0 else 0.0)
-        pooled = self._feature.from_pooled(total / count) - self._pooled0
+        return total / count, times, first
+
+    def _moved_channels(self, onset_ns: int | None) -> list[dict[str, Any]]:
+        """Features that rank sensors (process plants): the channels that moved most since the onset."""
+        rank = getattr(self._feature, "rank_channels", None)
+        if rank is None or not self._cum_hist:
+            return []
+        return rank(self._pool_since(onset_ns)[0], self.channels)
+
+    def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[Hypothesis, ...]:
+        """Rank parameters on the pool vectors of the windows since the onset."""
+        if self._dirs is None or not self._cum_hist:
+            return ()
+        pool, times, first = self._pool_since(onset_ns)
+        pooled = self._feature.from_pooled(pool) - self._pooled0
         # windows that began before the onset hold the change over part of their span only: to first order
         # the pooled deviation is drift × (mean covered fraction) × direction
         if onset_ns is None:
@@ -253,6 +269,8 @@ class Monitor:
         alarms = [{"raised_s": s(a.raised_ns), "cleared_s": s(a.cleared_ns), "onset_s": s(a.onset_ns),
                    "statistic": a.statistic,
                    "isolation_at_raise": [h.to_json() for h in a.at_raise],
-                   "isolation": [h.to_json() for h in a.latest]} for a in self._alarms]
+                   "isolation": [h.to_json() for h in a.latest],
+                   **({"channels_at_raise": a.channels_at_raise, "channels": a.channels} if a.channels else {})}
+                  for a in self._alarms]
         return {"windows": int(self._window), "first_alarm_s": alarms[0]["raised_s"] if alarms else None,
                 "config": self.config, "alarms": alarms}
