@@ -30,6 +30,7 @@ from svfdi_stream.errors import ConfigError
 from svfdi_stream.models.plants import Plant, StateSpace
 
 Excitation = Literal["ambient", "impulse"]
+MAX_VALUES = 100_000_000  # samples × (outputs + inputs + states) one simulation may hold (~0.8 GB of float64)
 
 
 @dataclass(frozen=True)
@@ -216,12 +217,20 @@ def simulate(
     if fault is not None and fault.parameter not in plant.nominal:
         raise ConfigError(f"unknown parameter {fault.parameter!r}; {plant.name} has "
                           f"{', '.join(plant.parameters)}", field="--fault")
+    if rate_hz > 1e9:
+        raise ConfigError(f"rate {rate_hz:g} Hz is above 1 GHz: sample times are integer nanoseconds",
+                          field="--rate")
     dt = 1.0 / rate_hz
     n_samples = int(round(duration_s * rate_hz))
     if n_samples < 1:
         raise ConfigError("duration shorter than one sample", field="--duration")
-    rng = np.random.default_rng(seed)
     nominal = plant.state_space()
+    width = nominal.C.shape[0] + nominal.B.shape[1] + nominal.A.shape[0]
+    if n_samples * width > MAX_VALUES:
+        raise ConfigError(f"{duration_s:g} s at {rate_hz:g} Hz is {n_samples:.3g} samples: with {width} values each "
+                          f"that exceeds the simulator's {MAX_VALUES:.0e} values; give a lower --rate or a shorter "
+                          "--duration", field="--rate")
+    rng = np.random.default_rng(seed)
     Ad0, Bd0 = discretize(nominal, dt)
     m = nominal.B.shape[1]
 
