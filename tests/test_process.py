@@ -140,3 +140,24 @@ def test_process_benchmark_quick_subset(tmp_path):
     # the quick subset measured NAB ~35, F1 ~0.74; far below that means the detector broke
     assert row["f1"] > 0.5 and row["nab"] > 15
     assert "| NAB | F1 |" in (tmp_path / "process.md").read_text()
+
+
+@pytest.mark.parametrize("field, value, words", [
+    ("eigenvalues", lambda v: [-1.0] + v[1:], "reference.eigenvalues"),
+    ("components", lambda v: [row[:-1] for row in v], "reference.components"),
+    ("spe_mean", lambda v: 0.0, "reference.spe_mean"),
+])
+def test_a_damaged_process_signature_is_one_line(tmp_path, field, value, words):
+    from svfdi_stream.detect import signature_schema
+    from svfdi_stream.errors import SignatureError
+
+    run = simulate_process(seed=3)
+    sig = Signature.learn([run.y[:400]], rate_hz=1.0, channels=run.channels)
+    doc = sig.to_json()
+    signature_schema.validate(json.loads(json.dumps(doc)))  # as learned: passes
+    doc["reference"][field] = value(doc["reference"][field])
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    with pytest.raises(SignatureError) as err:
+        Signature.load(bad)
+    assert str(bad) in str(err.value) and words in str(err.value)

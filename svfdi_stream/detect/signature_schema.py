@@ -252,7 +252,7 @@ SCHEMA: dict[str, Any] = {
     "version": integer(1, 1_000_000),
     "channels": names(bind="p"),
     "config": {
-        "feature": text("sv", "subspace"),
+        "feature": text("sv", "subspace", "process"),
         "rate_hz": number(positive=True),
         "decimate": integer(bind="decimate"),
         "rows": integer(bind="L"),
@@ -261,7 +261,7 @@ SCHEMA: dict[str, Any] = {
         "hop": integer(),
         "normalise": text(optional=True),
     },
-    "reference": obj({"kind": text("sv", "subspace", optional=True)}),
+    "reference": obj({"kind": text("sv", "subspace", "process", optional=True)}),
     "stats": {
         "mean": array("d"),
         "covariance": array("d", "d", spd=True),
@@ -272,7 +272,8 @@ SCHEMA: dict[str, Any] = {
         "false_alarms_per_hour": number(positive=True),
         "windows_per_hour": number(positive=True, optional=True),
         "tests": obj({"omnibus": _test({"threshold": number(positive=True)}),
-                      "cusum": _test({"threshold": number(positive=True), "k": number(lo=0.0)})},
+                      "cusum": _test({"threshold": number(positive=True), "k": number(lo=0.0),
+                                      "cap": number(positive=True, optional=True)})},
                      each=_test({})),
     },
     "directions": obj({"parameters": names(bind="q"), "J": array("d", "q"), "Jp": array(None, "q"),
@@ -285,6 +286,10 @@ REFERENCES: dict[str, dict[str, Any]] = {
     "subspace": {"mean": array("p"), "scale": array("p", positive=True), "U0": array("pL", "r"),
                  "V0": array("pL", "r"), "U0perp": array("pL", None), "Wf": array("pL", "pL"),
                  "Wp": array("pL", "pL"), "ridge": number(lo=0.0, optional=True)},
+    # the PCA model of the stacked samples (detect/process.py): r components and their eigenvalues
+    "process": {"mean": array("p"), "scale": array("p", positive=True), "components": array("pL", "r"),
+                "eigenvalues": array("r", positive=True), "t2_mean": number(positive=True),
+                "spe_mean": number(positive=True)},
 }
 
 
