@@ -204,6 +204,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--parameters needs --model", field="--parameters")
 
     command = "svfdi learn " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["learn"] else ""
+    import numpy as np
 
     def learn(nominal: list, sources: list) -> Any:
         try:
@@ -215,6 +216,9 @@ def run(args: argparse.Namespace) -> int:
         except DataError as err:  # the data as a whole: say what the recordings hold
             raise DataError(f"{err.message}; {timing_text(sources, nominal)}", file=", ".join(args.nominal),
                             field=err.field) from None
+        except np.linalg.LinAlgError as err:  # degenerate data the checks above did not foresee
+            raise DataError(f"the nominal data are degenerate for this configuration ({err})",
+                            file=", ".join(args.nominal)) from None
 
     sig = learn(nominal, sources)
     from svfdi_stream.io.source import max_gap_limit

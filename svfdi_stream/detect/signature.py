@@ -204,6 +204,9 @@ class Signature:
                 raise DataError("nominal data contain NaN or infinity")
         if not false_alarms_per_hour > 0:
             raise ConfigError("false alarms per hour must be positive", field="--false-alarms-per-hour")
+        if all(np.all(seg == seg[:1]) for seg in segs if len(seg)):
+            raise DataError("every channel is constant in the nominal data: nothing varies to learn from",
+                            field="channels")
         if config is None:
             config = auto_configure(segs, rate_hz=rate_hz, feature=feature, decimate=decimate, rows=rows,
                                     cols=cols, rank=rank, hop=hop, normalise=normalise)
