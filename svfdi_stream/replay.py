@@ -255,7 +255,19 @@ def replay_file(
         summary["error"] = str(error)
     if interrupted:
         summary["interrupted"] = True
+    note = timing_note(summary, signature)
+    if note:
+        summary["note"] = note
     return ReplayResult(summary, error, interrupted, state.events)
+
+
+def timing_note(summary: dict[str, Any], signature: Any) -> str | None:
+    """Why a recording with samples gave no window: its timing cannot hold the signature's window."""
+    if summary.get("windows") or not summary.get("samples"):
+        return None
+    return (f"no window: the recording holds at most {summary.get('longest_stretch_s', 0):g} s without a gap over "
+            f"the --max-gap of {summary.get('max_gap_s', 0):g} s ({summary.get('gaps', 0)} such gaps); the "
+            f"signature's window needs {signature.config.window_s:g} s")
 
 
 def apply_max_gap(recording: Any, signature: Any, max_gap_s: float | None) -> None:

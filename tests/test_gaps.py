@@ -146,4 +146,21 @@ def test_timing_that_cannot_support_the_window_is_one_line(tmp_path, capsys):
     assert main(["learn", str(path), "-o", str(tmp_path / "s.json")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(path) in err
-    assert "longest gap-free stretch is 12 samples" in err and "gaps" in err
+    assert "at most 12 samples (12 s) without a gap" in err and "at least 16" in err
+
+
+def test_replay_of_a_recording_too_gappy_for_the_window_says_so(tmp_path, capsys):
+    t, y, _ = _twin(n=600, p=3, drop=0.0)
+    names = ["a", "b", "c"]
+    good, sparse = tmp_path / "good.mcap", tmp_path / "sparse.mcap"
+    write_recording(good, t, y, names)
+    keep = (np.arange(600) % 30) < 20  # 20 s pieces between 10 s gaps
+    write_recording(sparse, t[keep], y[keep], names)
+    sig = tmp_path / "s.json"
+    assert main(["learn", str(good), "-o", str(sig), "--feature", "sv", "--rows", "4", "--cols", "40",
+                 "--rank", "3", "--hop", "5"]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(sparse), "--signature", str(sig), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["windows"] == 0 and doc["gaps"] == 19
+    assert "at most 20 s without a gap" in doc["note"] and "needs 43 s" in doc["note"]

@@ -162,9 +162,8 @@ def timing_text(sources: list[dict[str, Any]], nominal: list) -> str:
     period = sources[0]["period_s"] if sources else 0.0
     gaps = sum(e.get("gaps", 0) for e in sources)
     bridged = sum(e.get("bridged_samples", 0) for e in sources)
-    return (f"the longest gap-free stretch is {longest} samples ({longest * period:g} s at {period:g} s per "
-            f"sample; {gaps} gaps over the --max-gap of {sources[0]['max_gap_s']:g} s split the data, "
-            f"{bridged} dropped samples were bridged)")
+    return (f"the recordings hold at most {longest} samples ({longest * period:g} s) without a gap over the "
+            f"--max-gap of {sources[0]['max_gap_s']:g} s ({gaps} such gaps; {bridged} dropped samples bridged)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -199,6 +199,9 @@ def _run(args: argparse.Namespace) -> int:
 
     summary: dict[str, Any] = {"recording": recording.path, "samples": int(state.samples), **recording.timing()}
     summary.update(monitor.summary(state.t_first_ns if state.t_first_ns is not None else 0))
+    note = rp.timing_note(summary, signature)
+    if note:
+        summary["note"] = note
     if error is not None:
         summary["error"] = str(error)
     if interrupted:

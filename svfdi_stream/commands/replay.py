@@ -77,6 +77,8 @@ def format_summary(summary: dict[str, Any]) -> str:
              + (f" ({bridged} dropped ones bridged in {summary.get('bridged_intervals', 0)} intervals)" if bridged
                 else "")
              + f", {summary['windows']} windows, {len(summary['alarms'])} alarm(s)"]
+    if summary.get("note"):
+        lines.append(f"  note: {summary['note']}")
     for alarm in summary["alarms"]:
         cleared = "still raised at the end" if alarm["cleared_s"] is None else f"cleared at {alarm['cleared_s']:.1f} s"
         onset = "" if alarm.get("onset_s") is None else f" (onset ~{alarm['onset_s']:.1f} s)"

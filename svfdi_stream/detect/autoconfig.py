@@ -113,9 +113,7 @@ def _spectrum(segments: list[np.ndarray], rate_hz: float) -> tuple[np.ndarray, n
     """
     usable = [y for y in segments if y.shape[0] >= 16]
     if not usable:
-        longest = max((y.shape[0] for y in segments), default=0)
-        raise DataError(f"nominal data too short to configure windows: the longest gap-free piece has {longest} "
-                        "samples, at least 16 are needed")
+        raise DataError("nominal data too short to configure windows: at least 16 samples without a gap are needed")
     nfft = min(max(y.shape[0] for y in usable), 4096)
     acc, f = 0.0, None
     for y in usable:

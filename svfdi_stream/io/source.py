@@ -440,7 +440,8 @@ class Recording:
         """What the last :meth:`blocks` did with the timing (for summaries and output metadata)."""
         return {"period_s": self.period_ns / 1e9, "max_gap_s": self.max_gap_ns / 1e9,
                 "bridged_samples": self.bridged_samples, "bridged_intervals": self.bridged_intervals,
-                "longest_bridged_s": self._count("longest_bridge_ns") / 1e9, "gaps": self.gaps}
+                "longest_bridged_s": self._count("longest_bridge_ns") / 1e9, "gaps": self.gaps,
+                "longest_stretch_s": self._count("longest_run") * self.period_ns / 1e9}
 
     def _decoded(self, dec: _decode.Decoder, msgs: Messages, check: _TimeCheck) -> Iterator:
         empty_before = dec.empty
@@ -487,10 +488,13 @@ class _TimeCheck:
         self.bridged_intervals = 0
         self.longest_bridge_ns = 0
         self.gaps = 0
+        self.run = 0  # samples since the last gap
+        self.longest_run = 0
 
     def restart(self) -> None:
         self.last_ns = None
         self.last_y = None
+        self.run = 0
 
     def _bridge(self, t: np.ndarray, y: np.ndarray, d: np.ndarray, fill: np.ndarray):
         """Insert the missing samples of the intervals ``fill`` (bool per sample: the interval before it)."""
@@ -581,12 +585,15 @@ class _TimeCheck:
                     msg = (f"gap of {step} ns ({step / per:.1f} periods, over the {self.max_gap_ns / 1e9:g} s "
                            "bridged); windows restart")
                 self.gaps += 1
+                self.run = 0
                 yield StreamEvent("gap", int(t[c]), msg)
             start = c
         self.last_ns = int(t[-1])
         self.last_y = np.array(y[-1], float)
 
     def _blocks(self, t: np.ndarray, y: np.ndarray) -> Iterator[SampleBlock]:
+        self.run += len(t)
+        self.longest_run = max(self.longest_run, self.run)
         bs = self.block_size
         for i in range(0, len(t), bs):
             yield SampleBlock(t[i : i + bs], np.ascontiguousarray(y[i : i + bs]))
