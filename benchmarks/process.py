@@ -23,7 +23,8 @@ Scores, on the rows after the first 400 (as the issue's testbed is scored):
   windows (no predictions) and S_perfect = A_TP · windows.
 
 Detectors compared in the same run: ``learn`` defaults (auto: the process feature on this data) and the
-subspace feature forced (``--feature subspace``, what auto-configuration chose before it existed).
+subspace feature forced (``--feature subspace``, what auto-configuration chose before it existed); and
+``learn`` defaults on the same seeds with every anomaly 0.3 times as large (subtle anomalies).
 
 Usage: ``python benchmarks/process.py [--quick] [--experiments N] [-o benchmarks/results]``
 """
@@ -48,6 +49,8 @@ import numpy as np  # noqa: E402
 A_TP, A_FP, A_FN = 1.0, 0.11, 1.0  # NAB standard profile
 NAB_WINDOW_S = 60.0
 NOMINAL_ROWS = 400
+SUBTLE = "auto, anomalies x0.3"
+TAIL_S = 90.0  # false-alarm rows this close after an anomaly's end are counted apart (recovery, hysteresis)
 
 
 # ------------------------------------------------------------------ scorers
@@ -144,11 +147,11 @@ def flags_from_alarms(t_s: np.ndarray, alarms: list[dict[str, Any]]) -> np.ndarr
     return flag
 
 
-def run_experiment(seed: int, workdir: Path, features: tuple[str, ...]) -> dict[str, Any]:
+def run_experiment(seed: int, workdir: Path, features: tuple[str, ...], size_scale: float = 1.0) -> dict[str, Any]:
     from svfdi_stream.io.writer import write_recording
     from svfdi_stream.models.process import simulate_process
 
-    run = simulate_process(seed=seed, nominal_rows=NOMINAL_ROWS)
+    run = simulate_process(seed=seed, nominal_rows=NOMINAL_ROWS, size_scale=size_scale)
     rec, first = workdir / f"exp{seed}.mcap", workdir / f"exp{seed}-first400.mcap"
     write_recording(rec, run.t_ns, run.y, run.channels, encoding="ros2-array")
     write_recording(first, run.t_ns[:NOMINAL_ROWS], run.y[:NOMINAL_ROWS], run.channels, encoding="ros2-array")
@@ -172,14 +175,30 @@ def run_experiment(seed: int, workdir: Path, features: tuple[str, ...]) -> dict[
         lab, fl, ts = run.label[scored], flag[scored], t_s[scored]
         true_cp = changepoints(ts, lab)
         pred_cp = changepoints(ts, fl)
-        if fl[0]:  # raised before the scored part: its raise is no changepoint in it
-            pass
+        ends = np.array([a.end_s for a in run.anomalies])
+        after = np.array([np.any((t - ends >= 0) & (t - ends <= TAIL_S)) for t in ts]) if len(ends) else \
+            np.zeros(len(ts), bool)
+        kinds = {}
+        for a in run.anomalies:
+            on = (ts >= a.start_s) & (ts < a.end_s)
+            if on.any():
+                kinds.setdefault(a.kind, []).append(float(fl[on].mean()))
         out[feature] = {"counts": outlier_counts(lab, fl),
+                        "fp_rows_after_an_end": int(np.sum(fl & ~lab & after)),
+                        "flagged_share_by_kind": kinds,
                         "nab": nab_raw(true_cp, pred_cp, float(ts[0]), float(ts[-1])),
                         "config": {k: chosen[k] for k in ("feature", "rows", "cols", "rank", "hop", "window_s")},
                         "bridged_samples": summary.get("bridged_samples"), "alarms": len(summary["alarms"]),
                         "channels_first": [a["channels"][0]["channel"] for a in summary["alarms"]
                                            if a.get("channels")]}
+    return out
+
+
+def _merge(dicts: list[dict[str, list[float]]]) -> dict[str, list[float]]:
+    out: dict[str, list[float]] = {}
+    for d in dicts:
+        for k, v in d.items():
+            out.setdefault(k, []).extend(v)
     return out
 
 
@@ -192,6 +211,9 @@ def summarise(exps: list[dict[str, Any]], features: tuple[str, ...]) -> dict[str
                     "nab": nab_normalised([o["nab"] for o in ok]),
                     "changepoints": sum(o["nab"]["windows"] for o in ok),
                     "changepoints_missed": sum(o["nab"]["missed"] for o in ok),
+                    "fp_share_after_an_end": sum(o["fp_rows_after_an_end"] for o in ok) / max(counts["fp"], 1),
+                    "flagged_share_by_kind": {k: float(np.mean(v)) for k, v in sorted(
+                        _merge([o["flagged_share_by_kind"] for o in ok]).items())},
                     "counts": counts}
     return table
 
@@ -205,9 +227,20 @@ def markdown(doc: dict[str, Any]) -> str:
              "| detector | NAB | F1 | false-alarm rate | missed rate | changepoints missed | errors |",
              "|---|---|---|---|---|---|---|"]
     for f, r in doc["table"].items():
-        lines.append(f"| learn {'defaults (auto)' if f == 'auto' else '--feature ' + f} | {r['nab']:.1f} | "
+        names = {"auto": "learn defaults (auto)", SUBTLE: "learn defaults, anomalies x0.3"}
+        name = names.get(f, f"learn --feature {f}")
+        lines.append(f"| {name} | {r['nab']:.1f} | "
                      f"{r['f1']:.3f} | {r['false_alarm_rate']:.1%} | {r['missed_rate']:.1%} | "
                      f"{r['changepoints_missed']} of {r['changepoints']} | {r['errors']} |")
+    lines += ["", f"Where the false alarms are: the share of false-alarm rows within {TAIL_S:g} s after an anomaly "
+              "ends (the plant recovering through its lags, the window and the alarm's clearing hysteresis): "
+              + ", ".join(f"{f} {r['fp_share_after_an_end']:.0%}" for f, r in doc["table"].items()) + ".", "",
+              "Share of each anomaly kind's rows flagged:", "", "| detector | " + " | ".join(
+                  sorted(next(iter(doc["table"].values()))["flagged_share_by_kind"])) + " |",
+              "|---|" + "---|" * len(next(iter(doc["table"].values()))["flagged_share_by_kind"])]
+    for f, r in doc["table"].items():
+        lines.append(f"| {f} | " + " | ".join(f"{v:.0%}" for _, v in sorted(r["flagged_share_by_kind"].items()))
+                     + " |")
     lines += ["", "Configurations chosen by `learn` defaults: "
               + ", ".join(sorted({json.dumps(e['auto']['config'], sort_keys=True) for e in doc['runs']
                                   if 'config' in e.get('auto', {})}))[:2000], ""]
@@ -226,6 +259,11 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         exps = [run_experiment(s, Path(tmp), features) for s in seeds]
+        if not args.quick:  # the same seeds with anomalies of 0.3 times the size: subtle ones
+            for e, s in zip(exps, seeds, strict=True):
+                e[SUBTLE] = run_experiment(s, Path(tmp), ("auto",), size_scale=0.3)["auto"]
+    if not args.quick:
+        features = (*features, SUBTLE)
     from svfdi_stream.engine.bench import machine_info, write_results
 
     mi = machine_info()

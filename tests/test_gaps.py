@@ -133,7 +133,8 @@ def test_learn_and_replay_gappy_recording_as_its_twin(tmp_path, capsys):
     assert s_gap["windows"] == s_twin["windows"] and s_gap["samples"] == s_twin["samples"] == len(t)
     assert s_gap["bridged_samples"] == int(lost.sum()) and s_twin["bridged_samples"] == 0
     assert np.array_equal(o_gap.windows.t_ns, o_twin.windows.t_ns)
-    np.testing.assert_allclose(o_gap.windows.sigma, o_twin.windows.sigma, rtol=0.05, atol=0.01)  # the same windows, to the bridged samples
+    # the same windows, to the bridged samples
+    np.testing.assert_allclose(o_gap.windows.sigma, o_twin.windows.sigma, rtol=0.05, atol=0.01)
     status = o_gap.metadata["svfdi.status"]
     assert status["bridged_samples"] == str(int(lost.sum()))
 

@@ -167,8 +167,8 @@ def timing_text(sources: list[dict[str, Any]], nominal: list) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from svfdi_stream.errors import ConfigError, DataError, SignatureError
     from svfdi_stream.detect.signature import DEFAULT_FALSE_ALARMS_PER_HOUR, Signature
+    from svfdi_stream.errors import ConfigError, DataError
 
     for name in ("decimate", "rows", "cols", "rank", "hop"):
         v = getattr(args, name)

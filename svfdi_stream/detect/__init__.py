@@ -2,6 +2,8 @@
 
 - ``features``: per-window features (the paper's normalised singular values; the subspace tilt of a
   CVA-weighted correlation Hankel) over the engine.
+- ``process``: the process-plant feature (T² and SPE of Hankel-stacked standardised samples against a
+  nominal PCA model) and the channels an alarm names.
 - ``autoconfig``: the Hankel configuration chosen from nominal data, with its reason.
 - ``signature``: the learned nominal signature (statistics, calibrated thresholds, fault directions) and
   its versioned JSON file.

@@ -1,9 +1,10 @@
 """A process plant as a real logger records it: a pump loop with 8 mixed-unit sensors at 1 Hz.
 
 The loop: a centrifugal pump draws water from a tank through an inlet line and pushes it through a control
-valve and back. Latent states (AR(1) processes with time constants of 10-60 s, well inside the nominal part, seeded) drive it: pump speed ``s`` (per unit, ≈ 1),
-valve opening ``v`` (≈ 0.7), demand/supply pressure ``d`` and the ambient temperature. From them, with
-first-order lags and sensor noise, the sensors (their own units, very different scales):
+valve and back. Latent states (seeded AR(1) processes with time constants of 10-60 s, well inside the
+nominal part) drive it: pump speed ``s`` (per unit, ≈ 1), valve opening ``v`` (≈ 0.7), demand/supply
+pressure ``d`` and the ambient temperature. From them, with first-order lags and sensor noise, the
+sensors (their own units, very different scales):
 
 =========  ======  ==================================================  ==============
 channel    unit    model                                               nominal level
@@ -106,7 +107,7 @@ def _lag(u: np.ndarray, tau_s: float, dt: float) -> np.ndarray:
 
 
 def _schedule(rng: np.random.Generator, nominal_s: float, duration_s: float, kinds: tuple[str, ...],
-              count: int) -> list[Anomaly]:
+              count: int, size_scale: float = 1.0) -> list[Anomaly]:
     """``count`` anomalies of 60-240 s in the abnormal part, separated by at least 120 s of normal running."""
     out: list[Anomaly] = []
     t = nominal_s + rng.uniform(60, 180)
@@ -115,7 +116,7 @@ def _schedule(rng: np.random.Generator, nominal_s: float, duration_s: float, kin
         if t + length > duration_s - 30:
             break
         kind = str(kinds[int(rng.integers(len(kinds)))])
-        size = float(rng.uniform(0.5, 1.0))
+        size = float(rng.uniform(0.5, 1.0)) * size_scale
         channel = str(CHANNELS[int(rng.integers(len(CHANNELS)))]) if kind == "bias" else None
         out.append(Anomaly(kind, round(t, 1), round(t + length, 1), round(size, 3), channel))
         t += length + float(rng.uniform(120, 300))
@@ -124,7 +125,8 @@ def _schedule(rng: np.random.Generator, nominal_s: float, duration_s: float, kin
 
 def simulate_process(*, seed: int = 0, nominal_rows: int = 400, duration_s: float = 1800.0,
                      anomalies: list[Anomaly] | None = None, kinds: tuple[str, ...] = ANOMALIES, count: int = 4,
-                     drop_rate: float = 0.05, long_gaps: int = 2, rate_hz: float = 1.0) -> ProcessRun:
+                     drop_rate: float = 0.05, long_gaps: int = 2, rate_hz: float = 1.0,
+                     size_scale: float = 1.0) -> ProcessRun:
     """Simulate one experiment of the pump loop (see the module docstring).
 
     Parameters
@@ -136,6 +138,7 @@ def simulate_process(*, seed: int = 0, nominal_rows: int = 400, duration_s: floa
     drop_rate : fraction of sample intervals that lose one sample
     long_gaps : gaps of 1-4 min cut out after the nominal part
     rate_hz : the logger's rate
+    size_scale : factor on the drawn anomaly sizes (0.5-1.0 by default; 0.3 gives subtle anomalies)
 
     Examples
     --------
@@ -157,7 +160,7 @@ def simulate_process(*, seed: int = 0, nominal_rows: int = 400, duration_s: floa
     n = int(round(duration_s * rate_hz))
     t_s = np.arange(n) * dt
     if anomalies is None:
-        anomalies = _schedule(rng, nominal_s, duration_s, kinds, count)
+        anomalies = _schedule(rng, nominal_s, duration_s, kinds, count, size_scale)
     # latent time constants well inside the nominal part, whose rows then cover the normal variation
     s = 1.0 + _ar1(rng, n, 20.0, 0.01, dt)
     v = 0.7 + _ar1(rng, n, 30.0, 0.02, dt)
@@ -181,7 +184,7 @@ def simulate_process(*, seed: int = 0, nominal_rows: int = 400, duration_s: floa
             imb = np.where(on, a.size, imb)
         elif a.kind == "bias":
             j = CHANNELS.index(a.channel or CHANNELS[0])
-            bias[on, j] += (3 + 3 * a.size) * _NOISE[j]
+            bias[on, j] += 6 * a.size * _NOISE[j]
     v_lag = _lag(v, 3.0, dt)
     pump_q = 120.0 * v_lag * s / 120.0  # pump flow / 120
     q_meas = pump_q * (1 - leak)  # leak upstream of the flow meter
