@@ -195,6 +195,8 @@ class JsonDecoder(Decoder):
                 obj = json.loads(bytes(raw))
             except (ValueError, UnicodeDecodeError) as exc:
                 raise self.error(f"message at log time {lt} ns is not JSON: {exc}") from None
+            except RecursionError:  # nesting deeper than the interpreter's stack: not plant outputs
+                raise self.error(f"message at log time {lt} ns is JSON nested too deeply") from None
             t, y = self._one(obj, lt)
             times.append(t)
             rows.append(y)

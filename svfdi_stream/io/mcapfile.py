@@ -33,6 +33,27 @@ _FOOTER_LEN = 9 + 20
 _STREAM_RECORD_LIMIT = 1 << 31  # no file size to check against: refuse records over 2 GiB
 _MSG_HEAD = 22  # channel_id, sequence, log_time, publish_time
 
+#: Largest uncompressed chunk read, in MiB, unless the environment variable ``SVFDI_MAX_CHUNK_MB`` says
+#: otherwise. Writers use chunks of 1-4 MiB (this package 1 MiB, the mcap CLI 4 MiB); a chunk's declared
+#: size is the output limit of its decompression, and a chunk declaring more than this is skipped as
+#: damage, so a hostile file costs a few times this much memory (the chunk, and the positions, lengths
+#: and times of its records: a storm of 31-byte empty messages needs about as much again), not the
+#: 4 GiB or 2^63 bytes it asks for.
+DEFAULT_MAX_CHUNK_MB = 32
+#: Schema and channel records one chunk may hold (ids are u16: twice every id is already a storm).
+MAX_CHUNK_DEFINITIONS = 2 * 65536
+_ZSTD_FEED = 256  # bytes of compressed input per step of a streaming decompression (≤ 8 MiB out)
+
+
+def max_chunk_bytes() -> int:
+    """The uncompressed chunk size limit in bytes (``SVFDI_MAX_CHUNK_MB``, default 32 MiB)."""
+    text = os.environ.get("SVFDI_MAX_CHUNK_MB", "")
+    try:
+        mb = float(text) if text else DEFAULT_MAX_CHUNK_MB
+    except ValueError:
+        mb = DEFAULT_MAX_CHUNK_MB
+    return int(max(mb, 1.0) * (1 << 20))
+
 
 class McapFormatError(ValueError):
     """A record that cannot be parsed; ``offset`` is where it starts in the file."""
@@ -205,91 +226,52 @@ class _Registry:
 # chunk contents
 
 
-def _scan_records(
-    data: bytes, pos: int, reg: _Registry, new: list[ChannelInfo], stop_at_message: bool
-) -> tuple[list[int], int]:
-    """Walk the records of a chunk from ``pos``; return message positions and where the walk stopped.
-
-    With ``stop_at_message`` the walk stops at the first message record, so that the caller can try the
-    vectorised path for the rest of the chunk.
-    """
-    end = len(data)
-    msgs: list[int] = []
-    unpack = struct.unpack_from
-    while pos + 9 <= end:
-        op = data[pos]
-        (ln,) = unpack("<Q", data, pos + 1)
-        nxt = pos + 9 + ln
-        if nxt > end:
-            break
-        if op == OP_MESSAGE:
-            if stop_at_message:
-                break
-            if ln < _MSG_HEAD:
-                raise McapFormatError(f"message record of length {ln} is shorter than its header")
-            msgs.append(pos)
-        elif op == OP_SCHEMA:
-            reg.add_schema(memoryview(data)[pos + 9 : nxt])
-        elif op == OP_CHANNEL:
-            info = reg.add_channel(memoryview(data)[pos + 9 : nxt])
-            if info is not None:
-                new.append(info)
-        pos = nxt
-    return msgs, pos
-
-
-def _uniform_tail(data: bytes, pos: int) -> np.ndarray | None:
-    """Record positions if every record from ``pos`` to the end is a message of one length."""
-    end = len(data)
-    if pos + 9 > end or data[pos] != OP_MESSAGE:
-        return None
-    stride = 9 + _u64(data, pos + 1)
-    if stride < 9 + _MSG_HEAD or (end - pos) % stride:
-        return None
-    n = (end - pos) // stride
-    raw = np.frombuffer(data, np.uint8, n * stride, pos).reshape(n, stride)
-    if not (raw[:, 0] == OP_MESSAGE).all():
-        return None
-    if not (np.ascontiguousarray(raw[:, 1:9]).view("<u8")[:, 0] == stride - 9).all():
-        return None
-    return pos + stride * np.arange(n, dtype=np.int64)
-
-
 def split_chunk(data: bytes, reg: _Registry) -> tuple[list[ChannelInfo], dict[int, Messages], bool]:
     """Records of a decompressed chunk: new channels, messages by channel, and whether all was parsed.
 
-    A chunk that is only equal-sized messages after its leading schema/channel records (one message
-    per sample from one publisher) is located in one numpy pass; any other mix is walked record by
-    record.
+    The records are framed in one compiled pass (:func:`~.records.walk`, bounded time on any content); a
+    record that cannot be in a chunk (opcode 0x00 of a zero-filled chunk, a Footer, ...), a message shorter
+    than its header or more than :data:`MAX_CHUNK_DEFINITIONS` schemas and channels make the chunk damaged.
     """
+    from svfdi_stream.io import records
+
+    fr = records.walk(data, MAX_CHUNK_DEFINITIONS)
+    if fr.status == records.BAD_OPCODE:
+        raise McapFormatError(f"record opcode 0x{data[fr.stop]:02x} at offset {fr.stop} cannot be in a chunk")
+    if fr.status == records.SHORT_MESSAGE:
+        raise McapFormatError(f"message record at offset {fr.stop} is shorter than its header")
+    if fr.status == records.TOO_MANY_DEFINITIONS:
+        raise McapFormatError(f"more than {MAX_CHUNK_DEFINITIONS} schema and channel records")
     new: list[ChannelInfo] = []
-    end = len(data)
-    _, pos = _scan_records(data, 0, reg, new, stop_at_message=True)
-    p: np.ndarray | None = None
-    if pos < end:
-        p = _uniform_tail(data, pos)
-        if p is not None:
-            pos = end
+    view = memoryview(data)
+    for p in fr.def_pos.tolist():
+        body = view[p + 9 : p + 9 + _u64(data, p + 1)]
+        if data[p] == OP_SCHEMA:
+            reg.add_schema(body)
         else:
-            msgs, pos = _scan_records(data, pos, reg, new, stop_at_message=False)
-            p = np.asarray(msgs, np.int64)
-    complete = pos >= end
+            info = reg.add_channel(body)
+            if info is not None:
+                new.append(info)
+    complete = fr.stop >= len(data)
     out: dict[int, Messages] = {}
-    if p is None or len(p) == 0:
+    n = len(fr.msg_pos)
+    if n == 0:
         return new, out, complete
-    raw = np.frombuffer(data, np.uint8)
-    length = raw[p[:, None] + np.arange(1, 9)].view("<u8")[:, 0].astype(np.int64)
-    cid = raw[p[:, None] + np.arange(9, 11)].view("<u2")[:, 0]
-    log_time = raw[p[:, None] + np.arange(15, 23)].view("<u8")[:, 0].astype(np.int64)
-    offset = p + 9 + _MSG_HEAD
-    size = length - _MSG_HEAD
+    cid, offset, size, log_time = fr.cid, fr.msg_pos, fr.msg_len, fr.log_time
+    offset += 9 + _MSG_HEAD  # in place: a record storm's arrays are as large as its data
+    size -= _MSG_HEAD
     first = cid[0]
     if (cid == first).all():
         out[int(first)] = Messages(int(first), data, offset, size, log_time)
         return new, out, complete
-    for c in np.unique(cid):
-        sel = cid == c
-        out[int(c)] = Messages(int(c), data, offset[sel], size[sel], log_time[sel])
+    # by channel, in file order within each: one sort, not a pass per channel (65 536 channels)
+    order = np.argsort(cid, kind="stable")
+    sorted_cid = cid[order]
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(sorted_cid)) + 1, [n]])
+    for a, b in zip(starts[:-1].tolist(), starts[1:].tolist(), strict=True):
+        sel = order[a:b]
+        c = int(sorted_cid[a])
+        out[c] = Messages(c, data, offset[sel], size[sel], log_time[sel])
     return new, out, complete
 
 
@@ -304,19 +286,44 @@ def _chunk_header(body) -> tuple[int, int, int, str, int]:
 
 
 def _decompress(comp: str, payload, usize: int, partial: bool) -> bytes:
+    """The chunk's records, never more than ``usize`` bytes (the caller caps ``usize`` first).
+
+    ``partial``: the payload is cut off (the end of the file); decompress what it holds, in bounded steps.
+    """
     if comp == "":
-        return bytes(payload)
+        return bytes(payload[:usize])
     if comp == "zstd":
-        if partial:
-            return zstandard.ZstdDecompressor().decompressobj().decompress(bytes(payload))
-        out = zstandard.ZstdDecompressor().decompress(payload, max_output_size=usize)
-        return out
+        if not partial:
+            return zstandard.ZstdDecompressor().decompress(payload, max_output_size=usize)
+        obj = zstandard.ZstdDecompressor().decompressobj()
+        out: list[bytes] = []
+        got = 0
+        view = memoryview(payload)
+        try:
+            for i in range(0, len(view), _ZSTD_FEED):
+                piece = obj.decompress(bytes(view[i : i + _ZSTD_FEED]))
+                got += len(piece)
+                out.append(piece)
+                if got > usize:
+                    raise McapFormatError(f"decompresses to more than the {usize} bytes it declares")
+        except zstandard.ZstdError:
+            pass  # the cut: keep what came before
+        return b"".join(out)
     if comp == "lz4":
         try:
             import lz4.frame
         except ImportError as exc:  # pragma: no cover - depends on the environment
             raise McapFormatError("chunk uses lz4 compression and the lz4 package is not installed") from exc
-        return lz4.frame.decompress(bytes(payload))
+        dec = lz4.frame.LZ4FrameDecompressor()
+        try:
+            data = dec.decompress(bytes(payload), max_length=usize + 1)
+        except RuntimeError:
+            if not partial:
+                raise
+            return b""
+        if len(data) > usize:
+            raise McapFormatError(f"decompresses to more than the {usize} bytes it declares")
+        return data
     raise McapFormatError(f"unsupported chunk compression {comp!r}")
 
 
@@ -351,6 +358,21 @@ class _Input:
         self.pos += len(data)
         return data
 
+    def skip(self, n: int) -> int:
+        """Move ``n`` bytes on without keeping them; the bytes skipped (fewer at the end of the input)."""
+        if self.size is not None:
+            n = min(n, self.size - self.pos)
+            self.f.seek(n, os.SEEK_CUR)
+            self.pos += n
+            return n
+        done = 0
+        while done < n:
+            got = len(self.read(min(n - done, 1 << 20)))
+            if not got:
+                break
+            done += got
+        return done
+
     def short(self, n: int) -> bool:
         """True when reading ``n`` bytes would wait: only inputs with ``ready(n)`` (live ones) can say."""
         ready = getattr(self.f, "ready", None)
@@ -376,6 +398,7 @@ def read_items(f: IO[bytes], *, validate_crcs: bool = True) -> Iterator[ChannelI
     reg = _Registry()
     crc = zlib.crc32(magic) if validate_crcs else 0
     first_odd: int | None = None
+    crc_known = True  # False once a record was skipped unread
     pending: list[tuple[int, int, int, bytes]] = []  # unchunked messages: (cid, log_time, pos, data)
 
     def flush_pending() -> Iterator[Messages]:
@@ -412,6 +435,15 @@ def read_items(f: IO[bytes], *, validate_crcs: bool = True) -> Iterator[ChannelI
                 return
             yield Damage(at, f"record at byte {at} claims {ln} bytes, more than the file holds", True)
             return
+        if op == OP_CHUNK and ln > max_chunk_bytes() + (1 << 20):  # more than any chunk within the limit
+            yield from flush_pending()
+            if inp.skip(ln) < ln:
+                yield Damage(at, f"the file ends at byte {inp.pos}, inside a record starting at byte {at}", True)
+                return
+            yield Damage(at, f"chunk at byte {at} is {ln} bytes long, more than the limit of "
+                         f"{max_chunk_bytes() >> 20} MiB (SVFDI_MAX_CHUNK_MB); skipped", False)
+            crc_known = False
+            continue
         if pending and inp.short(ln):
             yield from flush_pending()
         body = inp.read(ln)
@@ -424,7 +456,7 @@ def read_items(f: IO[bytes], *, validate_crcs: bool = True) -> Iterator[ChannelI
             return
         if op == OP_DATA_END:
             yield from flush_pending()
-            if validate_crcs and ln >= 4:
+            if validate_crcs and crc_known and ln >= 4:
                 expected = _u32(body, 0)
                 if expected and expected != crc:
                     where = f"first suspicious record at byte {first_odd}" if first_odd else "somewhere before"
@@ -465,8 +497,20 @@ def _reason(exc: BaseException) -> str:
     return text
 
 
+def _too_large(at: int, usize: int) -> str | None:
+    limit = max_chunk_bytes()
+    if usize <= limit:
+        return None
+    return (f"chunk at byte {at} declares {usize} bytes uncompressed, more than the limit of {limit >> 20} MiB "
+            "(SVFDI_MAX_CHUNK_MB)")
+
+
 def _chunk(body: bytes, at: int, reg: _Registry, validate_crcs: bool) -> Iterator[ChannelInfo | Messages | Damage]:
     start_time, usize, crc, comp, o = _chunk_header(body)
+    refused = _too_large(at, usize)
+    if refused:
+        yield Damage(at, refused, False, start_time)
+        return
     try:
         data = _decompress(comp, memoryview(body)[o:], usize, partial=False)
     except (zstandard.ZstdError, McapFormatError, RuntimeError, ValueError) as exc:
@@ -500,9 +544,14 @@ def _partial_chunk_body(body: bytes, at: int, reg: _Registry, end: int) -> Itera
     msg = f"the file ends at byte {end}, inside the chunk starting at byte {at}"
     try:
         start_time, usize, _crc, comp, o = _chunk_header(body)
+        refused = _too_large(at, usize)
+        if refused:
+            yield Damage(at, f"{msg}; {refused}", True, start_time)
+            return
         data = _decompress(comp, memoryview(body)[o:], usize, partial=True)
         new, msgs, _ = split_chunk(data, reg)
-    except (McapFormatError, struct.error, UnicodeDecodeError, IndexError, zstandard.ZstdError, ValueError):
+    except (McapFormatError, struct.error, UnicodeDecodeError, IndexError, zstandard.ZstdError, ValueError,
+            RuntimeError):
         yield Damage(at, msg, True)
         return
     yield from new

@@ -265,10 +265,10 @@ class Recording:
             if len(topics) != 1:
                 if topics:
                     raise RecordingError(
-                        f"{len(topics)} topics hold plant outputs, choose one: {', '.join(topics)}",
+                        f"{len(topics)} topics hold plant outputs, choose one: {_listed(topics)}",
                         file=self.path,
                     )
-                listed = ", ".join(_decode.describe(c) for c in found)
+                listed = _listed([_decode.describe(c) for c in found])
                 raise RecordingError(
                     f"no topic in a supported encoding ({', '.join(_decode.ENCODINGS)}); topics: {listed}",
                     file=self.path,
@@ -276,7 +276,7 @@ class Recording:
             topic = topics[0]
         mine = [c for c in found if c.topic == topic]
         if not mine:
-            listed = ", ".join(sorted({c.topic for c in found}))
+            listed = _listed(sorted({c.topic for c in found}))
             raise RecordingError(f"no such topic; topics: {listed}", file=self.path, topic=topic)
         ch = mine[0]
         encoding = _decode.encoding_of(ch)
@@ -590,3 +590,9 @@ class _TimeCheck:
         bs = self.block_size
         for i in range(0, len(t), bs):
             yield SampleBlock(t[i : i + bs], np.ascontiguousarray(y[i : i + bs]))
+
+
+def _listed(names: list[str], most: int = 20) -> str:
+    """Names for a one-line message: the first ``most`` and how many more (a file may have 65 536)."""
+    more = len(names) - most
+    return ", ".join(names[:most]) + (f" and {more} more" if more > 0 else "")
