@@ -1,4 +1,14 @@
-"""Fleet replay on a local Dask cluster (2 worker processes, loopback only)."""
+"""Fleet replay on local Dask clusters (loopback only), written so that no test depends on how long a worker
+takes to start on a loaded machine.
+
+- What needs no worker processes (report order, bad files, retries of exceptions) runs on a threaded cluster,
+  where a worker is ready the moment the cluster is.
+- What needs processes but kills none (real replays, worker settings) shares one process cluster, started
+  once for the module and ready when its workers have answered.
+- Every test that kills workers starts a cluster of its own, so no test waits for the workers another test
+  killed to come back; where a test needs its own killed workers back, it waits for them as long as they take
+  (the scheduler holds the task until a worker is there), and no assertion is a wall-clock limit on that.
+"""
 
 from __future__ import annotations
 
@@ -17,50 +27,89 @@ import pytest
 
 pytest.importorskip("distributed")
 
+from distributed import Client, LocalCluster  # noqa: E402
+
 from svfdi_stream import fleet  # noqa: E402
 from svfdi_stream.errors import ConfigError, RecordingError  # noqa: E402
 
 
 def fake_replay(path, signature, *, topic=None, output=None, marker_dir=None, attempts_to_fail=0):
-    """Stand-in for replay_file: a "recording" is a JSON spec {samples, sleep_s}."""
+    """Stand-in for replay_file: a "recording" is a JSON spec {samples, sleep_s[, retry_sleep_s]}.
+
+    With ``marker_dir`` every attempt leaves a marker ``NAME.PID.NS``; attempts after the first sleep
+    ``retry_sleep_s`` when given (a first attempt that is killed can then take as long as a loaded machine needs
+    to kill it, without making the retry as long).
+    """
     try:
         spec = json.loads(Path(path).read_text())
     except ValueError:
         raise RecordingError("not a recording", file=path) from None
     if marker_dir is not None:
         Path(marker_dir, f"{Path(path).name}.{os.getpid()}.{time.monotonic_ns()}").touch()
-        if len(glob.glob(os.path.join(marker_dir, Path(path).name + ".*"))) <= attempts_to_fail:
+        attempts = len(glob.glob(os.path.join(marker_dir, Path(path).name + ".*")))
+        if attempts <= attempts_to_fail:
             raise RuntimeError("transient\nfailure")
+        if attempts > 1:
+            spec["sleep_s"] = spec.get("retry_sleep_s", spec.get("sleep_s", 0))
     if output is not None:
         Path(output).write_text("started")
     time.sleep(spec.get("sleep_s", 0))
     if output is not None:
         Path(output).write_text("finished")
-    summary = {"recording": path, "samples": spec["samples"], "windows": 1, "first_alarm_s": None, "config": {},
-               "alarms": []}
-    return SimpleNamespace(summary=summary, error=None, interrupted=False)
+    return SimpleNamespace(summary=_expected(path), error=None, interrupted=False)
+
+
+def _expected(path) -> dict:
+    """The summary fake_replay gives for ``path`` (read without replaying it)."""
+    spec = json.loads(Path(path).read_text())
+    return {"recording": path, "samples": spec["samples"], "windows": 1, "first_alarm_s": None, "config": {},
+            "alarms": []}
+
+
+def _ready(client, n: int) -> None:
+    """Wait until ``n`` workers are connected and each has run a task: readiness, however long start-up takes.
+
+    The deadline only keeps a broken cluster from hanging the suite; it is far beyond any start-up seen on a
+    loaded 2-core machine (tens of seconds), so it is not what a test's result depends on.
+    """
+    client.wait_for_workers(n, timeout=900)
+    assert len(client.run(os.getpid)) >= n
+
+
+@pytest.fixture(scope="module")
+def threads():
+    """A threaded cluster (2 workers of one thread): for tests that kill nothing and need no processes."""
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1",
+                      dashboard_address=None) as cluster, Client(cluster, set_as_default=False) as client:
+        _ready(client, 2)
+        yield cluster.scheduler_address
 
 
 @pytest.fixture(scope="module")
 def client():
+    """One process cluster for the module's tests that need worker processes but kill none of them."""
     with fleet.connect(workers=2) as c:
+        _ready(c, 2)
         yield c
 
 
 @pytest.fixture()
-def scheduler(client):
-    # tests before this one kill workers; their nannies restart them, which took over 30 s on a loaded
-    # 2-core CI machine (numpy, numba and scipy imports in a fresh process): wait long enough for that
-    client.wait_for_workers(2, timeout=180)
-    return client.scheduler.address
+def own_client():
+    """A process cluster of this test alone: it may kill its workers without touching any other test."""
+    with fleet.connect(workers=2) as c:
+        _ready(c, 2)
+        yield c
 
 
-def _specs(folder: Path, sleeps) -> list[str]:
+def _specs(folder: Path, sleeps, retry_sleeps=()) -> list[str]:
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for i, s in enumerate(sleeps):
         p = folder / f"rec{i}.mcap"
-        p.write_text(json.dumps({"samples": 100 + i, "sleep_s": s}))
+        spec = {"samples": 100 + i, "sleep_s": s}
+        if i < len(retry_sleeps):
+            spec["retry_sleep_s"] = retry_sleeps[i]
+        p.write_text(json.dumps(spec))
         paths.append(str(p))
     return paths
 
@@ -77,22 +126,22 @@ def test_output_names_unique_for_same_basenames(tmp_path):
         "rec2.replay.mcap", "a__rec-2.replay.mcap"]
 
 
-def test_report_in_input_order_with_outputs(scheduler, tmp_path):
+def test_report_in_input_order_with_outputs(threads, tmp_path):
     paths = _specs(tmp_path / "one", [0.3, 0.0, 0.1]) + _specs(tmp_path / "two", [0.0])
-    report = fleet.replay_many(paths, {"sig": 1}, scheduler=scheduler, outdir=tmp_path / "out", replay=fake_replay)
-    expected = [fake_replay(p, None).summary for p in paths]
+    report = fleet.replay_many(paths, {"sig": 1}, scheduler=threads, outdir=tmp_path / "out", replay=fake_replay)
+    expected = [_expected(p) for p in paths]
     outs = fleet.output_names(paths, tmp_path / "out")
     assert report == {"recordings": [{**e, "output": o} for e, o in zip(expected, outs, strict=True)]}
     assert all(Path(o).read_text() == "finished" for o in outs)
     assert sorted(os.listdir(tmp_path / "out")) == sorted(os.path.basename(o) for o in outs)
 
 
-def test_bad_recording_reported_others_finish(scheduler, tmp_path):
+def test_bad_recording_reported_others_finish(threads, tmp_path):
     paths = _specs(tmp_path, [0.0, 0.0])
     bad = tmp_path / "bad.mcap"
     bad.write_text("not json")
     report = fleet.replay_many([paths[0], str(bad), str(tmp_path / "missing.mcap"), paths[1]], {"sig": 1},
-                               scheduler=scheduler, replay=fake_replay)
+                               scheduler=threads, replay=fake_replay)
     entries = report["recordings"]
     assert [e["recording"] for e in entries] == [paths[0], str(bad), str(tmp_path / "missing.mcap"), paths[1]]
     assert entries[1] == {"recording": str(bad), "error": f"{bad}: not a recording"}
@@ -101,41 +150,46 @@ def test_bad_recording_reported_others_finish(scheduler, tmp_path):
     assert fleet.failed(report) == entries[1:3]
 
 
-def test_unexpected_exception_retried_then_reported(scheduler, tmp_path):
+def test_unexpected_exception_retried_then_reported(threads, tmp_path):
     paths = _specs(tmp_path / "recs", [0.0])
     flaky = functools.partial(fake_replay, marker_dir=str(tmp_path / "m1"), attempts_to_fail=1)
     (tmp_path / "m1").mkdir()
-    ok = fleet.replay_many(paths, {"sig": 1}, scheduler=scheduler, replay=flaky, retries=1)
+    ok = fleet.replay_many(paths, {"sig": 1}, scheduler=threads, replay=flaky, retries=1)
     assert "error" not in ok["recordings"][0] and len(_markers(tmp_path / "m1", "rec0.mcap")) == 2
 
     broken = functools.partial(fake_replay, marker_dir=str(tmp_path / "m2"), attempts_to_fail=5)
     (tmp_path / "m2").mkdir()
-    failed = fleet.replay_many(paths, {"sig": 1}, scheduler=scheduler, replay=broken, retries=1)
+    failed = fleet.replay_many(paths, {"sig": 1}, scheduler=threads, replay=broken, retries=1)
     assert failed["recordings"] == [{"recording": paths[0], "error": f"{paths[0]}: RuntimeError: transient failure"}]
     assert len(_markers(tmp_path / "m2", "rec0.mcap")) == 2
 
 
-def test_killed_worker_file_is_replayed_again(scheduler, tmp_path):
+def test_killed_worker_file_is_replayed_again(own_client, tmp_path):
+    scheduler = own_client.scheduler.address
     marker_dir = tmp_path / "markers"
     marker_dir.mkdir()
-    paths = _specs(tmp_path / "recs", [3.0, 0.5, 0.5, 0.5])
+    # rec0's first attempt runs until it is killed (an hour otherwise); its replay on another worker is short
+    paths = _specs(tmp_path / "recs", [3600, 0.5, 0.5, 0.5], retry_sleeps=[0.5])
     killed: list[int] = []
+    done = threading.Event()
 
     def kill_first_worker_on_rec0():
-        deadline = time.monotonic() + 30
-        while not killed and time.monotonic() < deadline:
+        while not killed and not done.is_set():
             pids = _markers(marker_dir, "rec0.mcap")
             if pids:
-                time.sleep(0.5)  # well inside the 3 s replay
+                time.sleep(0.5)  # its output is open: the kill is mid-file
                 os.kill(pids[0], signal.SIGKILL)
                 killed.append(pids[0])
             time.sleep(0.02)
 
     threading.Thread(target=kill_first_worker_on_rec0, daemon=True).start()
     replay = functools.partial(fake_replay, marker_dir=str(marker_dir))
-    report = fleet.replay_many(paths, {"sig": 1}, scheduler=scheduler, outdir=tmp_path / "out", replay=replay)
+    try:
+        report = fleet.replay_many(paths, {"sig": 1}, scheduler=scheduler, outdir=tmp_path / "out", replay=replay)
+    finally:
+        done.set()
     assert killed, "rec0 never started"
-    assert report["recordings"] == [{**fake_replay(p, None).summary, "output": o}
+    assert report["recordings"] == [{**_expected(p), "output": o}
                                     for p, o in zip(paths, fleet.output_names(paths, tmp_path / "out"), strict=True)]
     attempts = _markers(marker_dir, "rec0.mcap")
     assert len(attempts) == 2 and killed[0] in attempts  # started, killed, replayed in another worker process
@@ -143,7 +197,7 @@ def test_killed_worker_file_is_replayed_again(scheduler, tmp_path):
 
 
 def test_ctrl_c_shuts_down_and_keeps_finished(tmp_path):
-    paths = _specs(tmp_path / "recs", [0.2, 0.2, 20.0, 20.0])
+    paths = _specs(tmp_path / "recs", [0.2, 0.2, 3600, 3600])
     for p in paths[:2]:  # larger files start first: make the short replays the larger ones
         with open(p, "a") as f:
             f.write(" " * 100)
@@ -152,12 +206,14 @@ def test_ctrl_c_shuts_down_and_keeps_finished(tmp_path):
     def on_result(entry):
         finished.append(entry)
         if len(finished) == 2:
+            interrupted_at.append(time.monotonic() + 0.3)
             threading.Timer(0.3, _thread.interrupt_main).start()
 
-    t0 = time.monotonic()
+    interrupted_at: list[float] = []
     report = fleet.replay_many(paths, {"sig": 1}, workers=2, outdir=tmp_path / "out", replay=fake_replay,
                                on_result=on_result)
-    assert time.monotonic() - t0 < 15
+    # rec2 and rec3 run for an hour: returning within minutes of Ctrl-C is not waiting for them
+    assert time.monotonic() - interrupted_at[0] < 600
     assert report["interrupted"] is True
     assert [e["recording"] for e in report["recordings"]] == paths[:2]
     assert report["unfinished"] == paths[2:]
@@ -175,16 +231,18 @@ def test_bad_options():
         fleet.replay_many(["a.mcap"], {"sig": 1}, scheduler="tcp://127.0.0.1:1", workers=2)
 
 
-def test_signature_recomputed_when_every_worker_dies(client, scheduler, tmp_path):
+def test_signature_recomputed_when_every_worker_dies(own_client, tmp_path):
+    client, scheduler = own_client, own_client.scheduler.address
     marker_dir = tmp_path / "markers"
     marker_dir.mkdir()
-    paths = _specs(tmp_path / "recs", [2.0, 2.0, 0.2, 0.2])
+    # rec0 runs until it is killed (an hour otherwise), rec1 may or may not be running then; retries are short
+    paths = _specs(tmp_path / "recs", [3600, 2.0, 0.2, 0.2], retry_sleeps=[0.2, 0.2])
     workers = sorted(client.run(os.getpid).values())
     killed: list[int] = []
+    done = threading.Event()
 
     def kill_every_worker_once():  # every copy of the signature is lost with them
-        deadline = time.monotonic() + 30
-        while not killed and time.monotonic() < deadline:
+        while not killed and not done.is_set():
             if _markers(marker_dir, "rec0.mcap"):
                 time.sleep(0.3)
                 for pid in workers:
@@ -194,19 +252,24 @@ def test_signature_recomputed_when_every_worker_dies(client, scheduler, tmp_path
 
     threading.Thread(target=kill_every_worker_once, daemon=True).start()
     replay = functools.partial(fake_replay, marker_dir=str(marker_dir))
-    report = fleet.replay_many(paths, {"sig": 1}, scheduler=scheduler, replay=replay)
+    try:  # the replays wait for the nannies to bring the workers back, however long that takes
+        report = fleet.replay_many(paths, {"sig": 1}, scheduler=scheduler, replay=replay)
+    finally:
+        done.set()
     assert killed == workers and len(workers) == 2
-    assert report["recordings"] == [fake_replay(p, None).summary for p in paths]
+    assert report["recordings"] == [_expected(p) for p in paths]
     assert set(workers) & set(_markers(marker_dir, "rec0.mcap"))  # rec0 was running when they died
     assert not [k for k in client.who_has() if str(k).startswith("svfdi-signature-")]  # released after the run
 
 
-def test_real_replays_equal_sequential_replay(scheduler, tmp_path):
+def test_real_replays_equal_sequential_replay(client, tmp_path):
+    from svfdi_stream.detect.signature import Signature
     from svfdi_stream.io.writer import write_recording
     from svfdi_stream.models.plants import get_plant
-    from svfdi_stream.replay import replay_file
-    from svfdi_stream.detect.signature import Signature
     from svfdi_stream.models.simulate import Fault, simulate
+    from svfdi_stream.replay import replay_file
+
+    scheduler = client.scheduler.address
 
     plant = get_plant("chain4")
     nominal = simulate(plant, duration_s=300, seed=100)
@@ -251,15 +314,18 @@ def test_scaling_benchmark_smoke(capsys, monkeypatch):
     assert "1 worker(s) yes, 2 worker(s) yes" in out
 
 
-def crashing_replay(path, signature, *, topic=None, output=None):
-    """A replay that takes its worker process down with it."""
+def crashing_replay(path, signature, *, topic=None, output=None, marker_dir=None):
+    """A replay that takes its worker process down with it (leaving a marker per attempt)."""
+    Path(marker_dir, f"{Path(path).name}.{os.getpid()}.{time.monotonic_ns()}").touch()
     os._exit(1)
 
 
-def test_file_that_kills_every_worker_is_reported_not_retried_forever(scheduler, tmp_path):
+def test_file_that_kills_every_worker_is_reported_not_retried_forever(own_client, tmp_path):
     paths = _specs(tmp_path / "recs", [0.0])
-    t0 = time.monotonic()
-    report = fleet.replay_many(paths, {"sig": 1}, scheduler=scheduler, replay=crashing_replay)
+    (tmp_path / "m").mkdir()
+    crash = functools.partial(crashing_replay, marker_dir=str(tmp_path / "m"))
+    report = fleet.replay_many(paths, {"sig": 1}, scheduler=own_client.scheduler.address, replay=crash)
     assert report["recordings"] == [
         {"recording": paths[0], "error": f"{paths[0]}: a worker died each time it replayed this recording"}]
-    assert time.monotonic() - t0 < 120
+    # tried once and again on each allowed worker death, then given up on (not a count of seconds)
+    assert len(_markers(tmp_path / "m", "rec0.mcap")) == fleet.ALLOWED_FAILURES + 1
