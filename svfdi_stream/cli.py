@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "monitor": "monitor a live source (stdin stream or a growing recording)",
     "replay-many": "replay many recordings on a Dask cluster",
     "identify": "identify modes (ERA; NExT for ambient data)",
+    "plant": "print a plant (preset or TOML file) as parsed, with its modes",
     "paper": "reproduce the paper's tables beside the printed values",
     "bench": "run the per-window latency benchmark",
 }

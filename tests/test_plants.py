@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -127,3 +130,95 @@ def test_toml_errors_name_the_field(tmp_path, edit, field, capsys):
 def test_unknown_plant_name():
     with pytest.raises(PlantError, match="unknown plant"):
         get_plant("paper-triple")
+
+
+def _write(tmp_path, text, name="bad.toml"):
+    f = tmp_path / name
+    f.write_text(text)
+    return f
+
+
+def test_undamped_plant_is_one_line_or_explicitly_allowed(tmp_path, capsys):
+    undamped = GOOD.replace('[[damper]]\nname = "d1"\nvalue = 0.5\nbetween = ["ground", "m1"]\n', "")
+    assert "damper" not in undamped
+    f = _write(tmp_path, undamped)
+    with pytest.raises(PlantError, match=r"undamped mode\(s\) at .* Hz.*allow-undamped = true") as info:
+        load_plant_file(f)
+    assert info.value.field == "damper" and str(f) in str(info.value)
+    assert main(["simulate", "--plant", str(f), "--duration", "1", "-o", str(tmp_path / "x.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and "LinAlgError" not in err
+
+    allowed = _write(tmp_path, 'allow-undamped = true\n' + undamped, "allowed.toml")
+    plant = load_plant_file(allowed)
+    assert np.all(plant.modes().damping_ratio < 1e-9)
+    # ambient forces on an undamped plant have no stationary state: refused with the way out, impulses run
+    assert main(["simulate", "--plant", str(allowed), "--duration", "1", "-o", str(tmp_path / "a.mcap")]) == 2
+    assert "--excitation impulse" in capsys.readouterr().err
+    assert main(["simulate", "--plant", str(allowed), "--duration", "5", "--excitation", "impulse",
+                 "-o", str(tmp_path / "i.mcap")]) == 0
+
+
+@pytest.mark.parametrize(
+    ("edit", "field", "hint"),
+    [
+        (('quantity = "acceleration"', 'type = "acceleration"'), "sensor[0].type", "did you mean 'quantity'"),
+        (('name = "m2"\nvalue = 1.0', 'name = "m2"\nvalue = 1.0\nvalu = 3.0'), "mass[1].valu", "did you mean 'value'"),
+        (('between = ["m1", "m2"]', 'between = ["m1", "m2"]\nnodes = ["m1", "m2"]'), "spring[1].nodes",
+         "did you mean 'between'"),
+        (('name = "rig"', 'name = "rig"\n[excitation]\nmass = ["m1"]'), "excitation.mass", "did you mean 'masses'"),
+        (('name = "rig"', 'name = "rig"\nallow_undamped = true'), "allow_undamped", "did you mean 'allow-undamped'"),
+    ],
+)
+def test_unknown_keys_anywhere_are_refused_with_a_guess(tmp_path, edit, field, hint):
+    text = GOOD.replace(*edit)
+    assert text != GOOD
+    with pytest.raises(PlantError) as info:
+        load_plant_file(_write(tmp_path, text))
+    assert info.value.field == field and hint in str(info.value)
+
+
+def test_duplicate_sensor_names_both_tables_and_the_file(tmp_path, capsys):
+    f = _write(tmp_path, GOOD + '[[sensor]]\nmass = "m2"\nquantity = "velocity"\n[[sensor]]\nmass = "m1"\n')
+    with pytest.raises(PlantError) as info:
+        load_plant_file(f)
+    msg = str(info.value)
+    assert info.value.field == "sensor[3]" and str(f) in msg
+    assert "[[sensor]] 4 measures the position of m1, as [[sensor]] 2 (sensor[1]) already does" in msg
+    assert main(["plant", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "[[sensor]] 4" in err and str(f) in err
+
+
+EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples" / "plants").glob("*.toml"))
+
+
+def test_example_plants_are_shipped_and_commented():
+    assert {p.name for p in EXAMPLES} >= {"two-mass-rig.toml", "chain.toml"}
+    for p in EXAMPLES:
+        assert sum(ln.lstrip().startswith("#") for ln in p.read_text().splitlines()) >= 5, p
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
+def test_example_plant_parses_describes_and_simulates(path, tmp_path, capsys):
+    plant = load_plant_file(path)
+    modes = plant.modes()
+    assert np.all(modes.damping_ratio > 0) and len(modes.frequency_hz) == plant.n
+    assert main(["plant", str(path)]) == 0
+    out = capsys.readouterr().out
+    for f in modes.frequency_hz:
+        assert f"{f:.4g}" in out  # every mode in the printed table
+    for c in plant.channels:
+        assert c in out
+    assert main(["plant", str(path), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose([m["frequency_hz"] for m in d["modes"]], modes.frequency_hz)
+    assert [c["channel"] for c in d["channels"]] == list(plant.channels)
+    out_file = tmp_path / "x.mcap"
+    assert main(["simulate", "--plant", str(path), "--duration", "30", "--json", "-o", str(out_file)]) == 0
+    assert json.loads(capsys.readouterr().out)["channels"] == list(plant.channels)
+
+
+def test_two_mass_rig_measures_accelerations():
+    plant = load_plant_file(next(p for p in EXAMPLES if p.name == "two-mass-rig.toml"))
+    assert plant.channels == ("ddq1", "ddq2") and plant.state_space().D.any()  # force feedthrough

@@ -13,12 +13,11 @@ of one named value.
 
 Presets: ``paper-uncoupled`` (the paper's Example I), ``paper-coupled`` (Example II), ``chain4`` (a
 lightly damped 4-mass chain with modes 0.3-1.2 Hz). User plants come from a small TOML file, see
-:func:`load_plant_file`.
+:mod:`svfdi_stream.models.plant_file` and ``examples/plants/``.
 """
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +30,8 @@ from svfdi_stream.errors import PlantError
 GROUND = -1
 Quantity = Literal["position", "velocity", "acceleration"]
 _QUANTITY_PREFIX = {"position": "q", "velocity": "dq", "acceleration": "ddq"}
+#: A mode whose damping ratio is at or below this is undamped (round-off of an exactly undamped one is ~1e-16).
+UNDAMPED_RATIO = 1e-9
 
 
 @dataclass(frozen=True)
@@ -271,146 +272,11 @@ def get_plant(name_or_file: str | Path) -> Plant:
     raise PlantError(f"unknown plant {key!r}: use a preset ({', '.join(PRESETS)}) or a .toml file")
 
 
-# ----------------------------------------------------------------------------------------------- TOML files
-
-_TOP_KEYS = {"name", "mass", "spring", "damper", "sensor", "excitation"}
-
-
 def load_plant_file(path: str | Path) -> Plant:
-    """Read a plant from a TOML file.
+    """Read and validate a plant from a TOML file (format: :mod:`svfdi_stream.models.plant_file`)."""
+    from svfdi_stream.models.plant_file import load_plant_file as load
 
-    The format::
-
-        name = "bench-rig"
-        [[mass]]
-        name = "m1"
-        value = 2.0
-        [[spring]]
-        name = "k1"
-        value = 100.0
-        between = ["ground", "m1"]     # two nodes: mass names or "ground"
-        [[damper]]
-        name = "d1"
-        value = 0.2
-        between = ["m1", "m2"]
-        [[sensor]]
-        mass = "m1"
-        quantity = "position"          # or "velocity", "acceleration"
-        [excitation]
-        masses = ["m1"]                # default: every mass
-
-    Elements with the same ``name`` share one parameter (they must have the same value). Every error names
-    the file and the field at fault.
-    """
-    path = Path(path)
-    file = str(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise PlantError("no such plant file", file=file) from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise PlantError(f"not a valid TOML file ({err})", file=file) from None
-
-    unknown = set(doc) - _TOP_KEYS
-    if unknown:
-        raise PlantError(f"unknown key; expected {', '.join(sorted(_TOP_KEYS))}", file=file,
-                         field=sorted(unknown)[0])
-    masses_doc = doc.get("mass")
-    if not isinstance(masses_doc, list) or not masses_doc:
-        raise PlantError("no masses: add at least one [[mass]] table", file=file, field="mass")
-
-    nominal: dict[str, float] = {}
-    mass_names: list[str] = []
-    for i, m in enumerate(masses_doc):
-        where = f"mass[{i}]"
-        name = _name(m, file, where)
-        value = _value(m, file, where, positive=True)
-        if name in nominal:
-            raise PlantError(f"duplicate parameter name {name!r}", file=file, field=f"{where}.name")
-        nominal[name] = value
-        mass_names.append(name)
-    index = {name: i for i, name in enumerate(mass_names)}
-
-    def node(value: object, where: str) -> int:
-        if value == "ground":
-            return GROUND
-        if isinstance(value, str) and value in index:
-            return index[value]
-        raise PlantError(f"unknown node {value!r}: use a mass name or 'ground'", file=file, field=where)
-
-    elements: list[Element] = []
-    for kind in ("spring", "damper"):
-        for i, e in enumerate(doc.get(kind, [])):
-            where = f"{kind}[{i}]"
-            if not isinstance(e, dict):
-                raise PlantError("must be a table", file=file, field=where)
-            name = _name(e, file, where)
-            value = _value(e, file, where, positive=False)
-            between = e.get("between")
-            if not isinstance(between, list) or len(between) != 2:
-                raise PlantError("'between' must list two nodes", file=file, field=f"{where}.between")
-            a, b = node(between[0], f"{where}.between"), node(between[1], f"{where}.between")
-            if a == b:
-                raise PlantError(f"joins node {between[0]!r} to itself", file=file, field=f"{where}.between")
-            if name in nominal and (name in index or nominal[name] != value):
-                raise PlantError(f"parameter {name!r} is already defined with another value or kind",
-                                 file=file, field=f"{where}.name")
-            nominal[name] = value
-            elements.append(Element(kind, name, a, b))  # type: ignore[arg-type]
-
-    sensors: list[Sensor] = []
-    for i, s in enumerate(doc.get("sensor", [])):
-        where = f"sensor[{i}]"
-        if not isinstance(s, dict):
-            raise PlantError("must be a table", file=file, field=where)
-        if "mass" not in s:
-            raise PlantError("missing 'mass'", file=file, field=f"{where}.mass")
-        mass = node(s["mass"], f"{where}.mass")
-        if mass == GROUND:
-            raise PlantError("the ground cannot be measured", file=file, field=f"{where}.mass")
-        quantity = s.get("quantity", "position")
-        if quantity not in _QUANTITY_PREFIX:
-            raise PlantError(f"unknown quantity {quantity!r}: use position, velocity or acceleration",
-                             file=file, field=f"{where}.quantity")
-        sensors.append(Sensor(mass, quantity))
-    if not sensors:
-        raise PlantError("nothing is measured: add at least one [[sensor]]", file=file, field="sensor")
-
-    excitation = doc.get("excitation", {})
-    excited_names = excitation.get("masses", mass_names) if isinstance(excitation, dict) else None
-    if not isinstance(excited_names, list) or not excited_names:
-        raise PlantError("must list at least one mass", file=file, field="excitation.masses")
-    excited = tuple(node(m, "excitation.masses") for m in excited_names)
-    if GROUND in excited:
-        raise PlantError("the ground cannot be excited", file=file, field="excitation.masses")
-
-    if not any(e.kind == "spring" and GROUND in (e.a, e.b) for e in elements):
-        # A free-floating plant has a rigid-body mode: outputs drift without bound under ambient forces.
-        raise PlantError("no spring to ground: the plant would float freely", file=file, field="spring")
-    return Plant(str(doc.get("name", path.stem)), tuple(mass_names), tuple(elements), tuple(sensors),
-                 nominal, excited, note=f"from {path.name}")
-
-
-def _name(table: object, file: str, where: str) -> str:
-    if not isinstance(table, dict):
-        raise PlantError("must be a table", file=file, field=where)
-    name = table.get("name")
-    if not isinstance(name, str) or not name.isidentifier() or name == "ground":
-        raise PlantError("missing or invalid 'name' (an identifier such as k1)", file=file,
-                         field=f"{where}.name")
-    return name
-
-
-def _value(table: dict, file: str, where: str, *, positive: bool) -> float:
-    if "value" not in table:
-        raise PlantError("missing 'value'", file=file, field=f"{where}.value")
-    value = table["value"]
-    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
-        raise PlantError(f"value must be a finite number, got {value!r}", file=file, field=f"{where}.value")
-    if value < 0 or (positive and value == 0):
-        need = "positive" if positive else "non-negative"
-        raise PlantError(f"value must be {need}, got {value!r}", file=file, field=f"{where}.value")
-    return float(value)
+    return load(path)
 
 
 def paper_input(plant: Plant) -> np.ndarray:
@@ -419,6 +285,6 @@ def paper_input(plant: Plant) -> np.ndarray:
 
 
 __all__: Sequence[str] = [
-    "Element", "Sensor", "StateSpace", "Modes", "Plant", "GROUND", "PRESETS", "get_plant",
+    "Element", "Sensor", "StateSpace", "Modes", "Plant", "GROUND", "PRESETS", "UNDAMPED_RATIO", "get_plant",
     "load_plant_file", "observability_matrix", "paper_uncoupled", "paper_coupled", "chain4", "paper_input",
 ]
