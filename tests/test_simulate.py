@@ -94,3 +94,51 @@ def test_unknown_fault_parameter():
 def test_time_stamps_are_integer_ns():
     sim = simulate(get_plant("chain4"), duration_s=1, rate_hz=300)
     assert sim.t_ns.dtype == np.int64 and sim.t_ns[1] == 3333333 and sim.t_ns[-1] == round(299e9 / 300)
+
+
+def test_several_faults_apply_together():
+    plant = get_plant("paper-coupled")
+    kw = dict(duration_s=30, rate_hz=50, excitation="impulse", snr_db=None, impulse_period_s=10)
+    k2, k3 = Fault("k2", -0.2, onset_s=10.0), Fault("k3", 0.3, onset_s=20.0, ramp_s=4.0)
+    both = simulate(plant, fault=[k2, k3], **kw)
+    only_k2 = simulate(plant, fault=k2, **kw).y
+    np.testing.assert_array_equal(both.y[:1000], only_k2[:1000])  # k3 has not started before 20 s
+    assert np.abs(both.y[1000:] - only_k2[1000:]).max() > 1e-3
+    only_k3 = simulate(plant, fault=k3, **kw).y
+    np.testing.assert_array_equal(both.y[:500], only_k3[:500])  # nor k2 before 10 s
+    np.testing.assert_array_equal(simulate(plant, fault=[k3, k2], **kw).y, both.y)  # order does not matter
+    assert both.truth()["faults"] == [k2.to_json(), k3.to_json()] and both.truth()["fault"] == k2.to_json()
+    assert both.faults == (k2, k3)
+
+
+def test_several_fault_flags_in_the_cli(tmp_path, capsys):
+    from svfdi_stream.cli import main
+
+    out = tmp_path / "two.mcap"
+    assert main(["simulate", "--plant", "chain4", "--duration", "60", "--fault", "k2:-5%@20s",
+                 "--fault", "k3:+10%@30s:ramp=10s", "--json", "-o", str(out)]) == 0
+    truth = __import__("json").loads(capsys.readouterr().out)
+    assert [f["parameter"] for f in truth["faults"]] == ["k2", "k3"]
+    assert truth["faults"][1] == {"parameter": "k3", "drift": 0.1, "onset_s": 30.0, "ramp_s": 10.0}
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (["--duration", "600", "--fault", "k3:-5%@2000s"], ["after the end of the 600 s run", "PARAM:+5%@120s"]),
+        (["--duration", "60", "--fault", "k3:-5@20s"], ["needs a %", "k3:-5%@20s", "PARAM:+5%@120s"]),
+        (["--duration", "60", "--fault", "k3:-0.05@20s"], ["needs a %", "k3:-0.05%@20s"]),
+        (["--duration", "60", "--fault", "k3:-5%@20s", "--fault", "k3:+1%@30s"], ["two faults on k3"]),
+        (["--duration", "60", "--fault", "k3:-150%@20s"], ["vanish", "PARAM:+5%@120s"]),
+    ],
+)
+def test_fault_spec_errors_show_the_expected_form(tmp_path, capsys, args, needles):
+    from svfdi_stream.cli import main
+
+    out = tmp_path / "x.mcap"
+    assert main(["simulate", "--plant", "chain4", *args, "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--fault" in err
+    for n in needles:
+        assert n in err, err
+    assert not out.exists()

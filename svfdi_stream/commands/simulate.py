@@ -13,8 +13,9 @@ ENCODINGS = ("batch", "ros2-jointstate", "ros2-array", "json")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plant", required=True, metavar="NAME|FILE",
                         help="preset (paper-uncoupled, paper-coupled, chain4) or a plant TOML file")
-    parser.add_argument("--fault", metavar="PARAM:+5%@120s[:ramp=30s]",
-                        help="a parameter drift: relative size, onset time, optional ramp duration")
+    parser.add_argument("--fault", action="append", default=[], metavar="PARAM:+5%@120s[:ramp=30s]",
+                        help="a parameter drift: size in percent, onset time, optional ramp duration; "
+                        "repeat for several faults, which apply together")
     parser.add_argument("--duration", type=float, default=600.0, metavar="S", help="seconds (default 600)")
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="sample rate (default 100)")
     parser.add_argument("--excitation", choices=("ambient", "impulse"), default="ambient",
@@ -79,9 +80,9 @@ def run(args: argparse.Namespace) -> int:
     if not (args.speed > 0 and args.flush_s > 0):
         raise ConfigError("--speed and --flush-s must be positive", field="--speed" if args.speed <= 0 else "--flush-s")
     plant = get_plant(args.plant)
-    fault = parse_fault(args.fault) if args.fault else None
+    faults = [parse_fault(f) for f in args.fault]
     sim = simulate(plant, duration_s=args.duration, rate_hz=args.rate, excitation=args.excitation,
-                   snr_db=args.snr_db, fault=fault, seed=args.seed, impulse_period_s=args.impulse_period)
+                   snr_db=args.snr_db, fault=faults, seed=args.seed, impulse_period_s=args.impulse_period)
     from svfdi_stream.io.writer import write_recording
 
     truth = sim.truth()
@@ -114,9 +115,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        fault_text = "no fault" if fault is None else (
-            f"{fault.parameter} {fault.drift:+.1%} at {fault.onset_s:g} s"
-            + (f" over {fault.ramp_s:g} s" if fault.ramp_s else ""))
+        fault_text = ", ".join(f"{f.parameter} {f.drift:+.1%} at {f.onset_s:g} s"
+                               + (f" over {f.ramp_s:g} s" if f.ramp_s else "") for f in faults) or "no fault"
         print(f"wrote {args.output}: {plant.name}, {sim.y.shape[0]} samples x {len(sim.channels)} channels "
               f"at {sim.rate_hz:g} Hz, {args.excitation}, {fault_text}", file=sys.stderr)
     return 0

@@ -12,12 +12,14 @@ seconds; between impulses the plant rings down freely. Measurement noise v is wh
 std = rms(noise-free nominal output) · 10^(-SNR/20).
 
 A fault changes one parameter by a relative amount at ``onset_s``, abruptly or as a linear ramp over
-``ramp_s`` (the ramp is applied in steps of at most 1 % of the drift or 1 s, whichever is finer).
+``ramp_s`` (the ramp is applied in steps of at most 1 % of the drift or 1 s, whichever is finer). Several
+faults (on different parameters) apply together, each on its own schedule.
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -27,7 +29,7 @@ from scipy.linalg import expm, solve_discrete_lyapunov
 
 from svfdi_stream.config import JIT
 from svfdi_stream.errors import ConfigError
-from svfdi_stream.models.plants import Plant, StateSpace
+from svfdi_stream.models.plants import UNDAMPED_RATIO, Plant, StateSpace
 
 Excitation = Literal["ambient", "impulse"]
 
@@ -57,20 +59,26 @@ _FAULT_RE = re.compile(
     r"^(?P<param>[A-Za-z_]\w*):(?P<drift>[+-]?\d+(?:\.\d*)?|[+-]?\.\d+)(?P<pct>%?)"
     r"@(?P<onset>\d+(?:\.\d*)?)s?(?::ramp=(?P<ramp>\d+(?:\.\d*)?)s?)?$"
 )
+#: The form of a fault spec, shown in every error about one.
+FAULT_FORM = "PARAM:+5%@120s[:ramp=30s]"
 
 
 def parse_fault(text: str) -> Fault:
-    """Parse ``PARAM:+5%@120s[:ramp=30s]`` (a drift without % is a fraction: ``k2:-0.05@60``).
+    """Parse ``PARAM:+5%@120s[:ramp=30s]``: the drift in percent (the ``%`` is required), onset and ramp in s.
 
     >>> parse_fault("k3:-5%@120s:ramp=30s")
     Fault(parameter='k3', drift=-0.05, onset_s=120.0, ramp_s=30.0)
     """
     m = _FAULT_RE.match(text.strip())
     if not m:
-        raise ConfigError(f"cannot read fault {text!r}: expected PARAM:+5%@120s[:ramp=30s]", field="--fault")
-    drift = float(m["drift"]) / (100.0 if m["pct"] else 1.0)
+        raise ConfigError(f"cannot read fault {text!r}: expected {FAULT_FORM}", field="--fault")
+    if not m["pct"]:  # -5 would be a fraction (-500 %), -0.05 a percent nobody means: say it in percent
+        raise ConfigError(f"fault {text!r}: the drift needs a %, e.g. {m['param']}:{m['drift']}%@{m['onset']}s "
+                          f"(expected {FAULT_FORM})", field="--fault")
+    drift = float(m["drift"]) / 100.0
     if drift <= -1.0:
-        raise ConfigError(f"a drift of {drift:+.0%} would make {m['param']} vanish", field="--fault")
+        raise ConfigError(f"fault {text!r}: a drift of {drift:+.0%} would make {m['param']} vanish "
+                          f"(drifts are above -100%; expected {FAULT_FORM})", field="--fault")
     return Fault(m["param"], drift, float(m["onset"]), float(m["ramp"] or 0.0))
 
 
@@ -88,8 +96,9 @@ class Simulation:
     excitation : str
     snr_db : float or None
     seed : int
-    fault : Fault or None
+    fault : Fault or None, the first of ``faults``
     noise_std : (p,) float64, the measurement noise added per channel
+    faults : tuple of Fault, every fault of the run
     """
 
     t_ns: np.ndarray
@@ -102,12 +111,17 @@ class Simulation:
     seed: int
     fault: Fault | None = None
     noise_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    faults: tuple[Fault, ...] = ()
 
     def truth(self) -> dict[str, object]:
-        """What the recording holds, for manifests and scoring."""
-        return {"plant": self.plant, "excitation": self.excitation, "rate_hz": self.rate_hz,
-                "snr_db": self.snr_db, "seed": self.seed, "samples": int(self.y.shape[0]),
-                "channels": list(self.channels), "fault": None if self.fault is None else self.fault.to_json()}
+        """What the recording holds, for manifests and scoring (``faults`` too when there are several)."""
+        out: dict[str, object] = {
+            "plant": self.plant, "excitation": self.excitation, "rate_hz": self.rate_hz, "snr_db": self.snr_db,
+            "seed": self.seed, "samples": int(self.y.shape[0]), "channels": list(self.channels),
+            "fault": None if self.fault is None else self.fault.to_json()}
+        if len(self.faults) > 1:
+            out["faults"] = [f.to_json() for f in self.faults]
+        return out
 
 
 def discretize(ss: StateSpace, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -145,8 +159,20 @@ def _propagate(Ad, Bd, C, D, x0, u, y_out):  # pragma: no cover - compiled
     return x
 
 
+def _pieces(faults: Sequence[Fault], n_samples: int, dt: float) -> list[tuple[int, int, tuple[float, ...]]]:
+    """(start, stop, fraction of each fault's drift) pieces over which the plant is held constant."""
+    per_fault = [_segments(f, n_samples, dt) for f in faults]
+    cuts = sorted({0, n_samples} | {b for segs in per_fault for seg in segs for b in seg[:2]})
+    out = []
+    for start, stop in zip(cuts[:-1], cuts[1:], strict=True):
+        if stop > start:
+            out.append((start, stop, tuple(next((fr for a, b, fr in segs if a <= start < b), 0.0)
+                                           for segs in per_fault)))
+    return out
+
+
 def _segments(fault: Fault | None, n_samples: int, dt: float) -> list[tuple[int, int, float]]:
-    """(start, stop, fraction of the drift) pieces over which the plant is held constant."""
+    """(start, stop, fraction of the drift) pieces over which the plant is held constant under one fault."""
     if fault is None or fault.drift == 0:
         return [(0, n_samples, 0.0)]
     onset = min(n_samples, max(0, int(np.ceil(fault.onset_s / dt - 1e-9))))
@@ -174,7 +200,7 @@ def simulate(
     rate_hz: float = 100.0,
     excitation: Excitation = "ambient",
     snr_db: float | None = 40.0,
-    fault: Fault | None = None,
+    fault: Fault | Sequence[Fault] | None = None,
     seed: int = 0,
     force_std: float = 1.0,
     impulse_period_s: float | None = None,
@@ -188,7 +214,8 @@ def simulate(
     excitation : "ambient" or "impulse"
     snr_db : float or None
         Signal-to-noise ratio of the measurement noise; None for noise-free outputs.
-    fault : Fault, optional
+    fault : Fault or sequence of Fault, optional
+        Several faults (on different parameters) apply together; each must start before the end of the run.
     seed : int
         Seed of the ``numpy.random.default_rng`` that draws forces, initial state and noise.
     force_std : float
@@ -213,13 +240,14 @@ def simulate(
         raise ConfigError(f"duration must be positive, got {duration_s}", field="--duration")
     if excitation not in ("ambient", "impulse"):
         raise ConfigError(f"unknown excitation {excitation!r}: use ambient or impulse", field="--excitation")
-    if fault is not None and fault.parameter not in plant.nominal:
-        raise ConfigError(f"unknown parameter {fault.parameter!r}; {plant.name} has "
-                          f"{', '.join(plant.parameters)}", field="--fault")
+    faults = () if fault is None else (fault,) if isinstance(fault, Fault) else tuple(fault)
     dt = 1.0 / rate_hz
     n_samples = int(round(duration_s * rate_hz))
     if n_samples < 1:
         raise ConfigError("duration shorter than one sample", field="--duration")
+    _check_faults(plant, faults, n_samples * dt)
+    if excitation == "ambient":
+        _check_damped(plant)
     rng = np.random.default_rng(seed)
     nominal = plant.state_space()
     Ad0, Bd0 = discretize(nominal, dt)
@@ -243,17 +271,16 @@ def simulate(
     y = np.empty((n_samples, len(plant.channels)))
     clean_nominal = None
     x = x0
-    for start, stop, frac in _segments(fault, n_samples, dt):
-        if stop <= start:
-            continue
-        if frac == 0.0:
+    base = plant.values()
+    for start, stop, fracs in _pieces(faults, n_samples, dt):
+        if not any(fracs):
             Ad, Bd, ss = Ad0, Bd0, nominal
         else:
-            assert fault is not None
-            ss = plant.state_space(plant.drifted(fault.parameter, fault.drift * frac))
+            ss = plant.state_space({f.parameter: base[f.parameter] * (1.0 + f.drift * fr)
+                                    for f, fr in zip(faults, fracs, strict=True)})
             Ad, Bd = discretize(ss, dt)
         x = _propagate(Ad, Bd, ss.C, ss.D, x, np.ascontiguousarray(u[start:stop]), y[start:stop])
-        if frac == 0.0 and clean_nominal is None:
+        if not any(fracs) and clean_nominal is None:
             clean_nominal = y[start:stop]
 
     if rms is None:  # impulse: rms of the noise-free nominal response
@@ -263,8 +290,34 @@ def simulate(
     if snr_db is not None:
         y = y + rng.standard_normal(y.shape) * noise_std
     t_ns = np.round(np.arange(n_samples) * (1e9 / rate_hz)).astype(np.int64)
-    return Simulation(t_ns, y, plant.channels, float(rate_hz), plant.name, excitation, snr_db, seed, fault,
-                      noise_std)
+    return Simulation(t_ns, y, plant.channels, float(rate_hz), plant.name, excitation, snr_db, seed,
+                      faults[0] if faults else None, noise_std, faults)
+
+
+def _check_faults(plant: Plant, faults: Sequence[Fault], end_s: float) -> None:
+    """Each fault names a parameter of the plant, once, and starts before the end of the run."""
+    seen: set[str] = set()
+    for f in faults:
+        if f.parameter not in plant.nominal:
+            raise ConfigError(f"unknown parameter {f.parameter!r}; {plant.name} has "
+                              f"{', '.join(plant.parameters)}", field="--fault")
+        if f.parameter in seen:
+            raise ConfigError(f"two faults on {f.parameter}: give each parameter one --fault", field="--fault")
+        seen.add(f.parameter)
+        if f.onset_s >= end_s:
+            raise ConfigError(f"fault on {f.parameter} at {f.onset_s:g} s starts after the end of the {end_s:g} s "
+                              f"run (the recording would hold no fault): expected {FAULT_FORM} with an onset "
+                              f"below {end_s:g} s", field="--fault")
+
+
+def _check_damped(plant: Plant) -> None:
+    """Ambient forces need every mode damped: an undamped one has no stationary state to start from."""
+    modes = plant.modes()
+    undamped = modes.frequency_hz[modes.damping_ratio <= UNDAMPED_RATIO]
+    if undamped.size:
+        raise ConfigError(f"{plant.name} has undamped mode(s) at {', '.join(f'{f:.4g} Hz' for f in undamped)}: "
+                          "ambient excitation would grow without bound; use --excitation impulse",
+                          field="--excitation")
 
 
 def markov_parameters(plant: Plant, *, dt: float, count: int, values: dict[str, float] | None = None,
