@@ -32,6 +32,7 @@ from svfdi_stream.errors import ConfigError
 from svfdi_stream.models.plants import UNDAMPED_RATIO, Plant, StateSpace
 
 Excitation = Literal["ambient", "impulse"]
+MAX_VALUES = 100_000_000  # samples × (outputs + inputs + states) one simulation may hold (~0.8 GB of float64)
 
 
 @dataclass(frozen=True)
@@ -111,6 +112,7 @@ class Simulation:
     seed: int
     fault: Fault | None = None
     noise_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    environment: dict | None = None
     faults: tuple[Fault, ...] = ()
 
     def truth(self) -> dict[str, object]:
@@ -121,6 +123,8 @@ class Simulation:
             "fault": None if self.fault is None else self.fault.to_json()}
         if len(self.faults) > 1:
             out["faults"] = [f.to_json() for f in self.faults]
+        if self.environment is not None:
+            out["environment"] = self.environment
         return out
 
 
@@ -204,6 +208,7 @@ def simulate(
     seed: int = 0,
     force_std: float = 1.0,
     impulse_period_s: float | None = None,
+    environment=None,
 ) -> Simulation:
     """Simulate ``duration_s`` seconds of the plant's outputs.
 
@@ -222,6 +227,9 @@ def simulate(
         Standard deviation of each ambient force sample (scales every output alike).
     impulse_period_s : float, optional
         Impulse excitation: time between impulses (default: one impulse at t = 0).
+    environment : :class:`~svfdi_stream.models.environment.Environment`, optional
+        A temperature that moves the parameters (the fault acts on top); its ``record`` channel, if any,
+        is appended to the outputs.
 
     Returns
     -------
@@ -241,6 +249,9 @@ def simulate(
     if excitation not in ("ambient", "impulse"):
         raise ConfigError(f"unknown excitation {excitation!r}: use ambient or impulse", field="--excitation")
     faults = () if fault is None else (fault,) if isinstance(fault, Fault) else tuple(fault)
+    if rate_hz > 1e9:
+        raise ConfigError(f"rate {rate_hz:g} Hz is above 1 GHz: sample times are integer nanoseconds",
+                          field="--rate")
     dt = 1.0 / rate_hz
     n_samples = int(round(duration_s * rate_hz))
     if n_samples < 1:
@@ -248,8 +259,13 @@ def simulate(
     _check_faults(plant, faults, n_samples * dt)
     if excitation == "ambient":
         _check_damped(plant)
-    rng = np.random.default_rng(seed)
     nominal = plant.state_space()
+    width = nominal.C.shape[0] + nominal.B.shape[1] + nominal.A.shape[0]
+    if n_samples * width > MAX_VALUES:
+        raise ConfigError(f"{duration_s:g} s at {rate_hz:g} Hz is {n_samples:.3g} samples: with {width} values each "
+                          f"that exceeds the simulator's {MAX_VALUES:.0e} values; give a lower --rate or a shorter "
+                          "--duration", field="--rate")
+    rng = np.random.default_rng(seed)
     Ad0, Bd0 = discretize(nominal, dt)
     m = nominal.B.shape[1]
 
@@ -272,15 +288,22 @@ def simulate(
     clean_nominal = None
     x = x0
     base = plant.values()
-    for start, stop, fracs in _pieces(faults, n_samples, dt):
-        if not any(fracs):
+    pieces = [(a, b, None if not any(fracs) else
+               {**base, **{f.parameter: base[f.parameter] * (1.0 + f.drift * fr)
+                           for f, fr in zip(faults, fracs, strict=True)}})
+              for a, b, fracs in _pieces(faults, n_samples, dt)]
+    if environment is not None:
+        pieces = environment.pieces(plant, pieces, dt=dt, seed=seed, duration_s=duration_s)
+    for start, stop, values in pieces:
+        if stop <= start:
+            continue
+        if values is None:
             Ad, Bd, ss = Ad0, Bd0, nominal
         else:
-            ss = plant.state_space({f.parameter: base[f.parameter] * (1.0 + f.drift * fr)
-                                    for f, fr in zip(faults, fracs, strict=True)})
+            ss = plant.state_space(values)
             Ad, Bd = discretize(ss, dt)
         x = _propagate(Ad, Bd, ss.C, ss.D, x, np.ascontiguousarray(u[start:stop]), y[start:stop])
-        if not any(fracs) and clean_nominal is None:
+        if values is None and clean_nominal is None:
             clean_nominal = y[start:stop]
 
     if rms is None:  # impulse: rms of the noise-free nominal response
@@ -290,8 +313,17 @@ def simulate(
     if snr_db is not None:
         y = y + rng.standard_normal(y.shape) * noise_std
     t_ns = np.round(np.arange(n_samples) * (1e9 / rate_hz)).astype(np.int64)
-    return Simulation(t_ns, y, plant.channels, float(rate_hz), plant.name, excitation, snr_db, seed,
-                      faults[0] if faults else None, noise_std, faults)
+    channels, env = plant.channels, None
+    if environment is not None:
+        env = environment.to_json()
+        if environment.record:
+            if environment.record in channels:
+                raise ConfigError(f"the temperature channel {environment.record!r} is already an output",
+                                  field="--environment")
+            y = np.column_stack([y, environment.measured(t_ns / 1e9, seed=seed, duration_s=duration_s)])
+            channels, noise_std = (*channels, environment.record), np.append(noise_std, environment.sensor_noise_c)
+    return Simulation(t_ns, y, channels, float(rate_hz), plant.name, excitation, snr_db, seed,
+                      faults[0] if faults else None, noise_std, env, faults)
 
 
 def _check_faults(plant: Plant, faults: Sequence[Fault], end_s: float) -> None:
