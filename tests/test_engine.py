@@ -219,3 +219,141 @@ def test_extreme_scales_and_zero_windows():
     zero = want[:, 0] == 0.0
     assert zero.any() and (got[zero] == 0.0).all()
     assert max_rel_err(got[~zero], want[~zero]) <= TOL
+
+
+# ---- the hard cases: σ_r inside a noise cluster, more rank than modes, a dead channel -----------------------
+HARD = ["noise_tone", "rank_gt_modes", "dead_channel"]
+
+
+@pytest.mark.parametrize("kind", HARD)
+@pytest.mark.parametrize("hop", [1, 16])
+def test_hard_signals_within_contract_on_the_dense_gram_path(kind, hop):
+    from svfdi_stream.engine.bench import workload_signal
+
+    p, L, K, r = 3, 10, 100, 6  # the W1 shape
+    N = L + K - 1
+    y = workload_signal(N - 1 + 300 * hop, p, r, seed=5, kind=kind)
+    eng = WindowSVD(channels=p, rows=L, cols=K, rank=r, hop=hop)
+    got = feed(eng, y, [N + 3, 1, 2 * hop + 1, 57])
+    want = reference(y, L, K, r, hop)
+    assert got.shape == want.shape
+    assert max_rel_err(got, want) <= TOL
+    st = eng.state
+    # the tracker cannot certify these: the windows come from the Gram eigen-solve, not from the SVD of H
+    assert st.dense >= st.windows // 2
+    assert st.fallbacks == st.dense + st.svd and st.svd <= 2
+
+
+def test_hard_signal_w2_shape_and_tracker_comes_back():
+    # noise cluster first, then well separated modes: the tracker must be tried again and take over
+    from svfdi_stream.engine.bench import workload_signal
+
+    p, L, K, r = 3, 32, 96, 8
+    N = L + K - 1
+    hard = workload_signal(N + 400, p, r, seed=2, kind="noise_tone")
+    easy = workload_signal(3000, p, r, seed=2)
+    y = np.concatenate([hard, easy / np.std(easy) * np.std(hard)])
+    eng = WindowSVD(channels=p, rows=L, cols=K, rank=r)
+    got = feed(eng, y, [N + 500, 700, 1])
+    assert max_rel_err(got, reference(y, L, K, r)) <= TOL
+    st = eng.state
+    assert st.dense >= 400 and st.windows - st.fallbacks >= 1000  # dense on the noise, tracked after it
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    kind=st.sampled_from(HARD),
+    hop=st.integers(1, 9),
+    sizes=st.lists(st.integers(0, 120), max_size=12),
+    seed=st.integers(0, 1000),
+)
+def test_hard_signals_any_block_split(kind, hop, sizes, seed):
+    from svfdi_stream.engine.bench import workload_signal
+
+    p, L, K, r = 3, 5, 30, 5
+    y = workload_signal(500, p, r, seed=seed, kind=kind)
+    batch = WindowSVD(channels=p, rows=L, cols=K, rank=r, hop=hop).update(y)
+    blocks = feed(WindowSVD(channels=p, rows=L, cols=K, rank=r, hop=hop), y, sizes)
+    want = reference(y, L, K, r, hop)
+    assert batch.shape == blocks.shape == want.shape
+    assert max_rel_err(batch, want) <= TOL and max_rel_err(blocks, want) <= TOL
+
+
+@pytest.mark.parametrize("hop", [1, 4])
+def test_hard_signal_nan_recovery(hop):
+    from svfdi_stream.engine.bench import workload_signal
+
+    p, L, K, r = 3, 6, 40, 5
+    N = L + K - 1
+    y = workload_signal(900, p, r, seed=9, kind="dead_channel")
+    y[300, 2] = np.nan
+    y[301, 0] = np.inf
+    eng = WindowSVD(channels=p, rows=L, cols=K, rank=r, hop=hop)
+    got = feed(eng, y, [100, 1, 250, 3])
+    want = reference(y, L, K, r, hop)
+    ends = np.arange(N - 1, y.shape[0], hop)
+    bad = (ends >= 300) & (ends - N + 1 <= 301)
+    assert np.isnan(got[bad]).all() and np.isfinite(got[~bad]).all()
+    assert max_rel_err(got, want) <= TOL
+    assert eng.state.dense > 0
+
+
+def test_left_vectors_on_the_dense_path():
+    p, L, K, r = 2, 6, 30, 3
+    y = np.random.default_rng(12).standard_normal((300, p))
+    y[:, 0] += 5 * np.sin(0.4 * np.arange(300))  # one tone in white noise: σ_2, σ_3 in the noise cluster
+    eng = WindowSVD(channels=p, rows=L, cols=K, rank=r, vectors=True)
+    eng.update(y)
+    assert eng.state.dense > 0
+    H = block_hankel(y[-(L + K - 1) :], rows=L, cols=K)
+    u, s, _ = np.linalg.svd(H)
+    U = eng.last_left_vectors
+    np.testing.assert_allclose(U.T @ U, np.eye(r), atol=1e-9)
+    assert s[0] - s[1] > 0.1 * s[0]  # the first direction is well separated: it must match
+    np.testing.assert_allclose(abs(U[:, 0] @ u[:, 0]), 1.0, atol=1e-8)
+
+
+def test_tracker_still_carries_the_easy_signal():
+    # the well separated bench signal stays on the tracked path (counts, not timings)
+    from svfdi_stream.engine.bench import workload_signal
+
+    p, L, K, r = 3, 10, 100, 6
+    y = workload_signal(2500, p, r, seed=4)
+    eng = WindowSVD(channels=p, rows=L, cols=K, rank=r)
+    got = eng.update(y)
+    assert max_rel_err(got, reference(y, L, K, r)) <= TOL
+    assert eng.state.fallbacks <= 0.02 * eng.state.windows
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 30, 61])
+def test_dense_gram_eigenvalues_and_their_bound(n):
+    # the dense solver against LAPACK on clustered, rank-deficient and badly scaled Gram matrices
+    from svfdi_stream.engine import _dense
+
+    rng = np.random.default_rng(n)
+    cases = []
+    H = rng.standard_normal((n, 3 * n + 2))
+    cases.append(H @ H.T)  # Marchenko-Pastur: a continuum of eigenvalues
+    Qm, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    lam = np.ones(n)
+    lam[: n // 2] = 1.0 + 1e-9 * rng.standard_normal(n // 2)  # a tight cluster
+    cases.append((Qm * lam) @ Qm.T)
+    Hz = H.copy()
+    Hz[::3] = 0.0  # dead rows
+    cases.append(Hz @ Hz.T)
+    Hs = H * np.logspace(0, -170, n)[:, None]  # rows from 1 down to 1e-170
+    cases.append(Hs @ Hs.T)
+    k = min(n, 6)
+    for G in cases:
+        W = np.empty((n, n))
+        wv = np.empty(5 * n + 3 * k)
+        cnt = np.empty(k, dtype=np.int64)
+        got = np.empty(k)
+        fro = float(np.sqrt(np.sum(G * G)))
+        delta = _dense.gram_top(G, k, fro, W, wv, cnt, got)
+        want = np.linalg.eigvalsh(G)[::-1][:k]
+        assert np.all(np.abs(got - want) <= delta)
+        assert delta <= 1e-12 * fro + 1e-299  # of order n u ‖G‖_F
+        U = np.empty((n, k))
+        d2 = _dense.gram_top_vectors(G, k, fro, got, U)
+        assert np.all(np.abs(got - want) <= d2)

@@ -1,4 +1,4 @@
-"""``svfdi bench``: per-window latency of the streaming engine against the exact baseline (W1-W3)."""
+"""``svfdi bench``: per-window latency of the streaming engine against the exact baseline (W1-W3, hard signals)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the report as one JSON object")
     parser.add_argument("-o", "--output", metavar="FILE", help="also write the JSON report to FILE")
     parser.add_argument("--workload", action="append", metavar="NAME",
-                        help="only this workload (W1, W2, W3); repeatable (default: all)")  # fmt: skip
+                        help="only this workload (W1, W2, W3); repeatable (default: all)")
+    parser.add_argument("--signal", action="append", metavar="NAME",
+                        help="only this signal (modes, noise_tone, rank_gt_modes, dead_channel); repeatable "
+                             "(default: all)")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -34,13 +37,14 @@ def run(args: argparse.Namespace) -> int:
                 file=str(out_path),
                 field="--output",
             )
-    runs = bench.plan(quick=args.quick, workloads=args.workload)
+    runs = bench.plan(quick=args.quick, workloads=args.workload, signals=args.signal)
 
     def progress(res: dict) -> None:
         if not args.json:
             print(
-                f"  {res['workload']} hop {res['hop']} x{res['processes']}: {res['median_us']:.1f} us/window, "
-                f"speedup {res['speedup']:.1f}, max_rel_err {res['max_rel_err']:.1e}",
+                f"  {res['signal']} {res['workload']} hop {res['hop']} x{res['processes']}: "
+                f"{res['median_us']:.1f} us/window, speedup {res['speedup']:.1f}, vs gram {res['vs_gram']:.2f}, "
+                f"dense {res['fallback_share']:.0%}, max_rel_err {res['max_rel_err']:.1e}",
                 file=sys.stderr,
             )
 

@@ -34,6 +34,7 @@ import numpy as np
 from numba import njit
 
 from svfdi_stream.config import JIT
+from svfdi_stream.engine._dense import gram_top, gram_top_vectors, sigma_error
 
 EPS = 2.220446049250313e-16
 LAZY_HOP = 8  # from this hop on, Z = G Q is recomputed per window instead of slid per sample
@@ -51,7 +52,16 @@ I_HAVE_Q = 8  # 1 once Q holds a subspace
 I_VALID = 9  # 1 when theta/V belong to the last emitted window
 I_STEPPED = 10  # windows in a row that needed an improvement step (then one is taken before checking)
 I_G_T = 11  # G holds the Gram of the window ending at this sample (-1: not valid)
-N_ISTATE = 12
+I_MODE = 12  # 0: tracked subspace; 1: dense Gram eigen-solve per window (the tracker could not certify)
+I_UNTIL = 13  # dense windows left before the tracker is tried again
+I_BACKOFF = 14  # the current length of a dense stretch (doubles while the tracker keeps failing)
+I_TRACK_RUN = 15  # windows certified by the tracker since it was last (re)started
+I_DENSE = 16  # windows computed by the dense Gram eigen-solve
+I_SVD = 17  # windows computed by the SVD of H (the dense bound did not meet the tolerance)
+N_ISTATE = 18
+BACKOFF0 = 8  # first dense stretch; doubled up to BACKOFF_MAX while retries fail within TRACK_OK windows
+BACKOFF_MAX = 1024
+TRACK_OK = 64
 # float state
 F_MASS_G = 0  # Σ (‖a‖² + ‖b‖²) since the last exact rebuild: round-off scale of the lag products
 F_MASS_Z = 1  # the same since Z was last recomputed as G Q
@@ -218,10 +228,11 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
     T[:m, m:] = C
     T[m:, :m] = C.T
     T[m:, m:] = np.dot(W.T, GW)
-    ev, Y = np.linalg.eigh(0.5 * (T + T.T))
+    ev_a, Y_a = np.linalg.eigh(0.5 * (T + T.T))
+    ev = ev_a[::-1].copy()  # largest first
     Yt = np.empty((mk, m))
     for j in range(m):
-        Yt[:, j] = Y[:, mk - 1 - j]
+        Yt[:, j] = Y_a[:, mk - 1 - j]
     Y1 = np.ascontiguousarray(Yt[:m])
     Y2 = np.ascontiguousarray(Yt[m:])
     SS = np.empty((mk, mk))  # [GU, GW]ᵀ [GU, GW]
@@ -239,7 +250,7 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
     A[:, :] = 0.0
     V[:, :] = 0.0
     for j in range(m):
-        theta[j] = ev[mk - 1 - j]
+        theta[j] = ev[j]
         A[j, j] = theta[j]
         V[j, j] = 1.0
     return True
@@ -272,7 +283,10 @@ def _certify(theta, V, S, r, tr_g, fro2, mass_g, mass_z, n, tol):
     eigenvalue of G off span(U_r) is at most μ = max(θ_{r+1}, λ_max(C)) + ‖R_g‖, with
     λ_max(C) ≤ min(‖C‖_F, trace C), ‖C‖_F² = ‖G‖_F² - ‖Θ‖_F² - 2‖R‖_F², trace C = trace G - Σθ.
     Then θ_i ≤ λ_i ≤ θ_i + 2ρ²/(η + √(η² + 4ρ²)) with η = θ_i - μ > 0 (Cauchy interlacing; Li & Li 2005),
-    ρ = ‖R_r‖_F. ``e_g`` widens every bound for the round-off of the sliding sums and of Z.
+    ρ = ‖R_r‖_F. Without a gap (η ≤ 0: σ_r inside a cluster that the guard block holds) Weyl's theorem on
+    G = diag(Θ, C) + [[0, Bᵀ], [B, 0]] still gives λ_i ≤ max(θ_i, λ_max(C)) + ‖R‖_F (all m residuals): the
+    i-th largest of the union of the θ's and C's eigenvalues is at most max(θ_i, λ_max(C)). The smaller of
+    the two is used. ``e_g`` widens every bound for the round-off of the sliding sums and of Z.
     """
     m = theta.shape[0]
     th1 = max(theta[0], 0.0)
@@ -307,15 +321,17 @@ def _certify(theta, V, S, r, tr_g, fro2, mass_g, mass_z, n, tol):
     if m > r and theta[r] > top:
         top = theta[r]
     top += np.sqrt(rho_g2) + e_g
+    rho_all = np.sqrt(rho_r2 + rho_g2)
     worst = 0.0
     worst_round = 0.0
     s1 = np.sqrt(th1)
     for i in range(r):
         th = max(theta[i], 0.0)
+        # gap-free (Weyl): λ_i <= λ_i(diag(Θ, C)) + ‖B‖ <= max(θ_i, λ_max(C)) + ‖R‖_F
+        delta = max(th, c_max + e_g) - th + rho_all
         eta = th - e_g - top
-        if not eta > 0.0:
-            return np.inf, 0.0
-        delta = 2.0 * rho_r2 / (eta + np.sqrt(eta * eta + 4.0 * rho_r2))
+        if eta > 0.0:  # with a gap to the rest: the quadratic bound (Li & Li), far tighter for small ρ
+            delta = min(delta, 2.0 * rho_r2 / (eta + np.sqrt(eta * eta + 4.0 * rho_r2)))
         sq = np.sqrt(th)
         err = max(np.sqrt(th + delta + e_g) - sq, sq - np.sqrt(max(th - e_g, 0.0))) / s1
         err_round = (np.sqrt(th + e_g) - sq) / s1
@@ -346,9 +362,34 @@ def _exact_window(ring, Nr, t, p, L, K, m, Q, sig_out):
 
 
 @njit(**JIT)
+def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig):
+    """σ_1..σ_r of the window from the dense eigen-solve of the maintained G (``_dense``), into sig.
+
+    Every value is certified by the gap-free bound of ``_dense`` (δ plus ``e_g``, the round-off of G):
+    returns False when that exceeds ``tol`` σ_1 (then only the SVD of H itself is safe). ``vec``: also the
+    top eigenvectors, into the columns of Q (to restart the tracker, or for ``last_left_vectors``).
+    """
+    n = G.shape[0]
+    m = lam.shape[0]
+    fro_g = np.sqrt(max(fro2, 0.0))
+    if vec:
+        delta = gram_top_vectors(G, m, fro_g, lam, Q) + e_g
+    else:
+        delta = gram_top(G, m, fro_g, Wd, wv, cnt, lam) + e_g
+    s1 = np.sqrt(max(lam[0] - delta, 0.0))  # σ_1 is at least this
+    if not (s1 > 0.0 and delta < np.inf):
+        return False
+    for i in range(r):
+        if not sigma_error(lam[i], delta) <= tol * s1:  # (also catches a NaN)
+            return False
+        sig[i] = np.sqrt(max(lam[i], 0.0))
+    return True
+
+
+@njit(**JIT)
 def update_kernel(
-    y, ring, Nr, p, L, K, r, hop, refresh, tol, max_iter,
-    ist, fst, hist, nrm, G, Q, Z, A, S, theta, V, out,
+    y, ring, Nr, p, L, K, r, hop, refresh, tol, max_iter, want_vec,
+    ist, fst, hist, nrm, G, Q, Z, A, S, theta, V, Wd, out,
 ):  # fmt: skip
     """Consume the samples y (n_new × p); write one row of σ_1..σ_r per completed window into out.
 
@@ -365,6 +406,9 @@ def update_kernel(
     sig = np.empty(r)
     va = np.empty(n)
     vb = np.empty(n)
+    wv = np.empty(5 * n + 3 * m)  # work space of the dense eigen-solve
+    cnt = np.empty(m, dtype=np.int64)
+    lam = np.empty(m)
     # large hops: sliding Z, A, S costs ~4 n m flops per sample, more than one BLAS product G Q per window
     lazy = hop >= LAZY_HOP
     Om = np.empty((m, min(m, 2 * hop)))
@@ -497,12 +541,14 @@ def update_kernel(
             continue
         done = False
         have_g = False  # G assembled for this window
-        if ist[I_HAVE_Q] == 1 and lazy:  # Z, A, S were not slid sample by sample: one product G Q instead
+        tracking = ist[I_MODE] == 0 and ist[I_HAVE_Q] == 1
+        if tracking and lazy:  # Z, A, S were not slid sample by sample: one product G Q instead
             _gram_at(hist, s, p, L, G, ist, t)
             have_g = True
             _refresh_products(G, Q, Z, A, S)
             fst[F_MASS_Z] = 0.0
-        if ist[I_HAVE_Q] == 1:
+        if tracking:
+            prev_err = np.inf
             fresh = False  # theta/V already hold the Ritz pairs of A (after an expansion step)
             stepped = False
             # the last windows needed a step (hop 1 usually does): take it before checking, from Q itself,
@@ -530,8 +576,9 @@ def update_kernel(
                 if err <= tol:
                     done = True
                     break
-                if it == max_iter or (it >= 1 and err == np.inf):
-                    break  # no certifiable gap below σ_r even after an improvement step: exact SVD
+                if it == max_iter or (it >= 1 and not err <= 0.5 * prev_err):
+                    break  # the steps do not bring the bound down (no certifiable gap): dense solve
+                prev_err = err
                 if not have_g:
                     _gram_at(hist, s, p, L, G, ist, t)
                     have_g = True
@@ -563,19 +610,54 @@ def update_kernel(
         if done:
             for i in range(r):
                 sig[i] = np.sqrt(max(theta[i], 0.0))
+            ist[I_TRACK_RUN] += 1
         else:
-            _exact_window(ring, Nr, t, p, L, K, m, Q, sig)
+            # ---- dense: eigenvalues of the maintained G, certified without any gap condition ----
+            if tracking:  # the tracker failed on this window: dense for a while, longer if it keeps failing
+                b_len = ist[I_BACKOFF]
+                if ist[I_TRACK_RUN] < TRACK_OK:
+                    b_len = min(max(2 * b_len, BACKOFF0), BACKOFF_MAX)
+                else:
+                    b_len = BACKOFF0
+                ist[I_BACKOFF] = b_len
+                ist[I_UNTIL] = b_len
+                ist[I_MODE] = 1
+            restart = ist[I_MODE] == 0 or ist[I_UNTIL] <= 0  # (re)start the tracker from this window
+            vec = restart or want_vec
+            if not have_g:
+                _gram_at(hist, s, p, L, G, ist, t)
+            e_g = 2.0 * EPS * fst[F_MASS_G] + 2.0 * n * EPS * np.sqrt(max(fro2, 0.0))
+            ok = _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig)
+            if not ok and fst[F_MASS_G] > 0.0:  # maybe the round-off of the sliding sums: rebuild and retry
+                _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm)
+                ist[I_REBUILDS] += 1
+                ist[I_SINCE] = 0
+                fst[F_MASS_G] = 0.0
+                tr_g, fro2 = _gram_stats(hist, nrm, s, p, L)
+                ist[I_G_T] = -1
+                _gram_at(hist, s, p, L, G, ist, t)
+                e_g = 2.0 * n * EPS * np.sqrt(max(fro2, 0.0))
+                ok = _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig)
             ist[I_FALLBACKS] += 1
-            ist[I_HAVE_Q] = 1
-            _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm)
-            ist[I_REBUILDS] += 1
-            ist[I_SINCE] = 0
-            fst[F_MASS_G] = 0.0
-            ist[I_G_T] = -1
-            _gram_at(hist, s, p, L, G, ist, t)
-            _refresh_products(G, Q, Z, A, S)
-            fst[F_MASS_Z] = 0.0
-            _ritz(A, theta, V)
+            if ok:
+                ist[I_DENSE] += 1
+            else:  # the bound misses the tolerance (σ_i tiny against σ_1): the SVD of H itself
+                _exact_window(ring, Nr, t, p, L, K, m, Q, sig)
+                ist[I_SVD] += 1
+            if restart:
+                ist[I_MODE] = 0
+                ist[I_HAVE_Q] = 1
+                ist[I_TRACK_RUN] = 0
+                ist[I_STEPPED] = 0
+                _refresh_products(G, Q, Z, A, S)
+                fst[F_MASS_Z] = 0.0
+                _ritz(A, theta, V)
+            else:
+                ist[I_HAVE_Q] = 0  # Z, A, S are not kept while dense
+                ist[I_UNTIL] -= 1
+                V[:, :] = 0.0  # (Q holds G's eigenvectors when want_vec)
+                for i in range(m):
+                    V[i, i] = 1.0
         out[n_out, :] = sig
         n_out += 1
         ist[I_WINDOWS] += 1

@@ -34,9 +34,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from numba import njit
+
+from svfdi_stream.config import JIT
 from svfdi_stream.errors import ConfigError
 
-__all__ = ["WORKLOADS", "Run", "machine_info", "run_suite", "workload_signal", "write_results"]
+__all__ = ["SIGNALS", "WORKLOADS", "Run", "machine_info", "run_suite", "workload_signal", "write_results"]
 
 #: name -> (channels p, block rows L, columns K, rank r)
 WORKLOADS: dict[str, tuple[int, int, int, int]] = {
@@ -45,9 +48,17 @@ WORKLOADS: dict[str, tuple[int, int, int, int]] = {
     "W3": (16, 16, 1024, 10),
 }
 HOPS = (1, 16)
+#: signal kind -> what it is (the hard ones put σ_r inside a cluster of noise singular values)
+SIGNALS: dict[str, str] = {
+    "modes": "r/2 + 1 lightly damped modes under white-noise forcing, 40 dB noise (well separated σ_r)",
+    "noise_tone": "white noise plus one tone (σ_2, σ_3, ... a noise cluster)",
+    "rank_gt_modes": "two tones plus 5 % white noise: rank r above the 4 signal singular values",
+    "dead_channel": "the modes of 'modes' with channel 0 gone to white noise of the same RMS",
+}
 KEYS = (
-    "workload", "p", "rows", "cols", "rank", "hop", "processes", "median_us", "p99_us", "baseline_median_us",
-    "speedup", "max_rel_err", "samples_per_s", "peak_rss_mb",
+    "workload", "signal", "p", "rows", "cols", "rank", "hop", "processes", "median_us", "p99_us", "baseline_median_us",
+    "speedup", "max_rel_err", "samples_per_s", "peak_rss_mb", "gram_median_us", "vs_gram", "fallback_share",
+    "dense_share", "svd_share", "steps_per_window", "state_bytes",
 )  # fmt: skip
 
 
@@ -63,21 +74,52 @@ class Run:
     checked: int  # windows timed with the baseline and compared against it
     svds: int  # windows timed with scipy.sparse.linalg.svds
     seed: int = 0
+    signal: str = "modes"
 
 
 def workload_signal(
-    n: int, p: int, r: int, *, seed: int = 0, excitation_seed: int | None = None, snr_db: float = 40.0
+    n: int,
+    p: int,
+    r: int,
+    *,
+    seed: int = 0,
+    excitation_seed: int | None = None,
+    snr_db: float = 40.0,
+    kind: str = "modes",
 ) -> np.ndarray:
-    """n samples (n × p) of r/2 + 1 lightly damped modes under white-noise (ambient) forcing, plus noise.
+    """n samples (n × p) of one of the benchmark's signals (``SIGNALS``).
 
-    ``seed`` draws the plant (frequencies, damping ratios, mode shapes); ``excitation_seed`` (default: the
-    same) the impulses and the noise, so several blocks of one plant can be drawn.
+    ``"modes"``: r/2 + 1 lightly damped modes under white-noise (ambient) forcing, plus noise at ``snr_db``;
+    ``seed`` draws the plant (frequencies, damping ratios, mode shapes), ``excitation_seed`` (default: the
+    same) the impulses and the noise, so several blocks of one plant can be drawn. The other kinds are the
+    hard cases of the engine: see ``SIGNALS``.
 
     Examples
     --------
     >>> workload_signal(500, 3, 6).shape
     (500, 3)
+    >>> workload_signal(500, 3, 6, kind="noise_tone").shape
+    (500, 3)
     """
+    if kind not in SIGNALS:
+        raise ConfigError(f"unknown signal {kind!r} (known: {', '.join(SIGNALS)})", field="signal")
+    rng = np.random.default_rng([seed, 7] if kind != "modes" else seed)
+    t = np.arange(n)
+    if kind == "noise_tone":
+        f = rng.uniform(0.05, 0.3)
+        return rng.standard_normal((n, p)) + 2.0 * np.outer(np.sin(2 * np.pi * f * t), rng.standard_normal(p))
+    if kind == "rank_gt_modes":
+        y = np.zeros((n, p))
+        for f in rng.uniform(0.03, 0.3, 2):
+            y += np.outer(np.sin(2 * np.pi * f * t + rng.uniform(0, 2 * np.pi)), rng.standard_normal(p))
+        return y + 0.05 * np.sqrt(np.mean(y * y)) * rng.standard_normal((n, p))
+    y = _modes_signal(n, p, r, seed=seed, excitation_seed=excitation_seed, snr_db=snr_db)
+    if kind == "dead_channel":
+        y[:, 0] = np.sqrt(np.mean(y * y)) * rng.standard_normal(n)
+    return y
+
+
+def _modes_signal(n: int, p: int, r: int, *, seed: int, excitation_seed: int | None, snr_db: float) -> np.ndarray:
     rng = np.random.default_rng(seed)
     n_modes = r // 2 + 1
     freqs = np.sort(rng.uniform(0.02, 0.35, n_modes))  # cycles per sample
@@ -111,6 +153,32 @@ def _hankel(win: np.ndarray, L: int, K: int) -> np.ndarray:
     return np.ascontiguousarray(v[:L]).reshape(p * L, K)
 
 
+@njit(**JIT)
+def gram_window(y, L, K, h, G, end, skip):
+    """The plain alternative: slide G = H Hᵀ by its rank-2 change per sample (h samples from the window
+    ending at ``end``), then ``eigvalsh`` of it; returns λ_max (``skip`` = 1: the update only)."""
+    p = y.shape[1]
+    n = p * L
+    N = L + K - 1
+    a = np.empty(n)
+    b = np.empty(n)
+    for t in range(end + 1, end + h + 1):
+        s = t - N + 1
+        for i in range(L):
+            for c in range(p):
+                a[i * p + c] = y[s + K - 1 + i, c]  # the column that enters
+                b[i * p + c] = y[s - 1 + i, c]  # the column that leaves
+        for i in range(n):
+            ai = a[i]
+            bi = b[i]
+            gi = G[i]
+            for j in range(n):
+                gi[j] += ai * a[j] - bi * b[j]
+    if skip:
+        return 0.0
+    return np.linalg.eigvalsh(G)[n - 1]
+
+
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -127,7 +195,7 @@ def measure(run: Run, barrier: object | None = None) -> dict:
     warm = 20
     n_lat = run.windows
     n = N - 1 + (warm + n_lat + run.batch_windows) * h
-    y = workload_signal(n, p, r, seed=run.seed)
+    y = workload_signal(n, p, r, seed=run.seed, kind=run.signal)
     eng = WindowSVD(channels=p, rows=L, cols=K, rank=r, hop=h)
     pos = N - 1 + warm * h
     eng.update(y[:pos])  # compile (or load the cache) and fill the first windows
@@ -176,6 +244,20 @@ def measure(run: Run, barrier: object | None = None) -> dict:
         t1 = clock()
         svds(_hankel(y[end - N + 1 : end + 1], L, K), k=r, return_singular_vectors=False, random_state=0)
         sv[j] = clock() - t1
+    # ---- sliding Gram (rank-2 update per sample) + eigvalsh per window, one call per window ----
+    n_g = max(1, min(run.checked, n_lat))
+    e0 = N - 1 + warm * h  # the first latency window's end
+    Hg = _hankel(y[e0 - N + 1 : e0 + 1], L, K)
+    G = Hg @ Hg.T
+    gram_window(y, L, K, h, G, e0, 1)  # compile / load, then restart from the exact Gram
+    G = Hg @ Hg.T
+    gram = np.empty(n_g)
+    end = e0
+    for j in range(n_g):
+        t1 = clock()
+        gram_window(y, L, K, h, G, end, 0)
+        gram[j] = clock() - t1
+        end += h
     st = eng.state
     return {
         "lat_ns": lat,
@@ -188,6 +270,10 @@ def measure(run: Run, barrier: object | None = None) -> dict:
         "max_rel_err": err,
         "checked": int(idx.size),
         "peak_rss_mb": _peak_rss_mb(),
+        "gram_ns": gram,
+        "state_bytes": int(sum(v.nbytes for v in vars(eng).values() if isinstance(v, np.ndarray))),
+        "dense": st.dense,
+        "svd": st.svd,
         "fallbacks": st.fallbacks,
         "iterations": st.iterations,
         "windows_total": st.windows,
@@ -199,6 +285,7 @@ def _combine(run: Run, parts: list[dict]) -> dict:
     lat = np.concatenate([d["lat_ns"] for d in parts]) / 1e3
     base = np.concatenate([d["base_ns"] for d in parts]) / 1e3
     sv = np.concatenate([d["svds_ns"] for d in parts]) / 1e3
+    gram = np.concatenate([d["gram_ns"] for d in parts]) / 1e3
     lat_cpu = float(np.median(np.concatenate([d["lat_cpu_ns"] for d in parts]))) / 1e3
     base_cpu = float(np.median(np.concatenate([d["base_cpu_ns"] for d in parts]))) / 1e3
     med = float(np.median(lat))
@@ -206,7 +293,7 @@ def _combine(run: Run, parts: list[dict]) -> dict:
     batch_us = float(np.mean([d["batch_s"] / (d["batch_samples"] / run.hop) for d in parts])) * 1e6
     windows = sum(d["windows_total"] for d in parts)
     return {
-        "workload": run.workload, "p": p, "rows": L, "cols": K, "rank": r, "hop": run.hop,
+        "workload": run.workload, "signal": run.signal, "p": p, "rows": L, "cols": K, "rank": r, "hop": run.hop,
         "processes": run.processes,
         "median_us": round(med, 2), "p99_us": round(float(np.percentile(lat, 99)), 2),
         "baseline_median_us": round(base_med, 1), "speedup": round(base_med / med, 2),
@@ -220,27 +307,46 @@ def _combine(run: Run, parts: list[dict]) -> dict:
         "checked": sum(d["checked"] for d in parts), "hankel_rows": p * L,
         "fallback_share": round(sum(d["fallbacks"] for d in parts) / max(windows, 1), 4),
         "steps_per_window": round(sum(d["iterations"] for d in parts) / max(windows, 1), 3),
+        "dense_share": round(sum(d["dense"] for d in parts) / max(windows, 1), 4),
+        "svd_share": round(sum(d["svd"] for d in parts) / max(windows, 1), 4),
+        "gram_median_us": round(float(np.median(gram)), 2),
+        "vs_gram": round(float(np.median(gram)) / med, 2),
+        "state_bytes": max(d["state_bytes"] for d in parts),
+        "state_model": {"n2": (p * L) ** 2, "Np": (L + K - 1) * p},
     }  # fmt: skip
 
 
-def plan(*, quick: bool, workloads: list[str] | None = None) -> list[Run]:
-    """The runs of the suite (``quick``: a few-second smoke run with the same shape)."""
+def plan(*, quick: bool, workloads: list[str] | None = None, signals: list[str] | None = None) -> list[Run]:
+    """The runs of the suite (``quick``: a few-second smoke run with the same shape).
+
+    The ``"modes"`` signal runs on 1 and 2 processes; the hard signals on one process, fewer windows.
+    """
     names = list(WORKLOADS) if workloads is None else workloads
     for name in names:
         if name not in WORKLOADS:
             raise ConfigError(f"unknown workload {name!r} (known: {', '.join(WORKLOADS)})", field="workload")
+    kinds = list(SIGNALS) if signals is None else signals
+    for kind in kinds:
+        if kind not in SIGNALS:
+            raise ConfigError(f"unknown signal {kind!r} (known: {', '.join(SIGNALS)})", field="signal")
     # latency windows, batch windows, checked windows, svds windows
     sizes = {
         "W1": (30, 200, 10, 3) if quick else (3000, 20000, 1000, 50),
         "W2": (20, 100, 4, 2) if quick else (2000, 5000, 200, 20),
         "W3": (6, 20, 2, 1) if quick else (1000, 2000, 40, 8),
     }
+    hard = {
+        "W1": (20, 60, 5, 1) if quick else (1000, 3000, 200, 1),
+        "W2": (10, 20, 3, 1) if quick else (400, 600, 40, 1),
+        "W3": (4, 6, 2, 1) if quick else (120, 120, 10, 1),
+    }
     runs = []
-    for name in names:
-        nl, nb, nc, ns = sizes[name]
-        for hop in HOPS:
-            for procs in (1, 2):
-                runs.append(Run(name, hop, procs, nl, nb, nc, ns))
+    for kind in kinds:
+        for name in names:
+            nl, nb, nc, ns = (sizes if kind == "modes" else hard)[name]
+            for hop in HOPS:
+                for procs in (1, 2) if kind == "modes" else (1,):
+                    runs.append(Run(name, hop, procs, nl, nb, nc, ns, signal=kind))
     return runs
 
 
@@ -347,25 +453,27 @@ def parallel_capacity(ctx: object, seconds: float = 0.5) -> float:
 
 def _add_ratios(results: list[dict]) -> None:
     """``throughput_ratio``: samples/s of the 2-process run over the 1-process run of the same workload/hop."""
-    one = {(d["workload"], d["hop"]): d["samples_per_s"] for d in results if d["processes"] == 1}
+    one = {(d["signal"], d["workload"], d["hop"]): d["samples_per_s"] for d in results if d["processes"] == 1}
     for d in results:
-        ref = one.get((d["workload"], d["hop"]))
+        ref = one.get((d["signal"], d["workload"], d["hop"]))
         d["throughput_ratio"] = round(d["samples_per_s"] / ref, 3) if ref else None
 
 
 def format_table(report: dict) -> str:
     """The results as a fixed-width text table."""
     head = (
-        f"{'wl':3} {'hop':>3} {'proc':>4} {'median_us':>10} {'p99_us':>9} {'base_us':>9} {'speedup':>8} "
-        f"{'batch_x':>8} {'svds_us':>9} {'max_rel_err':>11} {'samples/s':>11} {'x1proc':>6} {'rss_MB':>7}"
+        f"{'signal':13} {'wl':3} {'hop':>3} {'proc':>4} {'median_us':>10} {'p99_us':>9} {'base_us':>9} {'speedup':>8} "
+        f"{'batch_x':>8} {'gram_us':>9} {'vs_gram':>7} {'dense%':>6} {'max_rel_err':>11} {'samples/s':>11} "
+        f"{'x1proc':>6} {'state_kB':>8}"
     )
     lines = [head]
     for d in report["results"]:
         ratio = d.get("throughput_ratio")
         lines.append(
-            f"{d['workload']:3} {d['hop']:>3} {d['processes']:>4} {d['median_us']:>10.1f} {d['p99_us']:>9.1f} "
-            f"{d['baseline_median_us']:>9.0f} {d['speedup']:>8.1f} {d['batch_speedup']:>8.1f} "
-            f"{d['svds_median_us']:>9.0f} {d['max_rel_err']:>11.1e} {d['samples_per_s']:>11.0f} "
-            f"{(ratio if ratio is not None else float('nan')):>6.2f} {d['peak_rss_mb']:>7.0f}"
+            f"{d['signal']:13} {d['workload']:3} {d['hop']:>3} {d['processes']:>4} {d['median_us']:>10.1f} "
+            f"{d['p99_us']:>9.1f} {d['baseline_median_us']:>9.0f} {d['speedup']:>8.1f} {d['batch_speedup']:>8.1f} "
+            f"{d['gram_median_us']:>9.0f} {d['vs_gram']:>7.2f} {100 * d['fallback_share']:>6.1f} "
+            f"{d['max_rel_err']:>11.1e} {d['samples_per_s']:>11.0f} "
+            f"{(ratio if ratio is not None else float('nan')):>6.2f} {d['state_bytes'] / 1024:>8.0f}"
         )
     return "\n".join(lines)

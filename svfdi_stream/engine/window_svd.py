@@ -45,8 +45,10 @@ class EngineState:
     windows : windows emitted (NaN windows included)
     refreshes : exact rebuilds of the sliding Gram (periodic, at start and after gaps or bad samples)
     iterations : subspace improvement steps (each one O((pL)² (r + g)) product with G)
-    fallbacks : windows computed by the exact SVD because the certificate did not pass
+    fallbacks : windows the tracked subspace did not certify, computed by a dense solve instead
     resets : calls of :meth:`WindowSVD.reset`
+    dense : of the fallbacks, those from the eigen-solve of the maintained Gram (the usual dense path)
+    svd : of the fallbacks, those from the SVD of H (the Gram bound missed the tolerance)
     """
 
     samples: int
@@ -55,6 +57,8 @@ class EngineState:
     iterations: int
     fallbacks: int
     resets: int
+    dense: int = 0
+    svd: int = 0
 
 
 def _int_arg(value: object, name: str, lo: int, hi: int | None = None) -> int:
@@ -162,6 +166,7 @@ class WindowSVD:
             self._S = np.zeros((m, m))
             self._theta = np.zeros(m)
             self._V = np.zeros((m, m))
+            self._Wd = np.zeros((n, n))  # work space of the dense eigen-solve
         else:
             self._tail = np.zeros((0, p))
             self._counters = {"windows": 0}
@@ -178,6 +183,9 @@ class WindowSVD:
             self._ist[k.I_VALID] = 0
             self._ist[k.I_STEPPED] = 0
             self._ist[k.I_G_T] = -1
+            self._ist[k.I_MODE] = 0
+            self._ist[k.I_TRACK_RUN] = 0
+            self._ist[k.I_UNTIL] = 0
         else:
             self._tail = np.zeros((0, self.channels))
             self._last_u = None
@@ -237,9 +245,9 @@ class WindowSVD:
     def _update_fast(self, y: np.ndarray, out: np.ndarray) -> int:
         return self._kern.update_kernel(
             y, self._ring, self._Nr, self.channels, self.rows, self.cols, self.rank, self.hop,
-            self.refresh, self.tol, config.ENGINE_MAX_ITER,
+            self.refresh, self.tol, config.ENGINE_MAX_ITER, self.vectors,
             self._ist, self._fst, self._hist, self._nrm, self._G, self._Q, self._Z, self._A, self._S,
-            self._theta, self._V, out,
+            self._theta, self._V, self._Wd, out,
         )  # fmt: skip
 
     def _update_exact(self, y: np.ndarray, out: np.ndarray) -> int:
@@ -303,6 +311,8 @@ class WindowSVD:
                 iterations=int(ist[k.I_ITERS]),
                 fallbacks=int(ist[k.I_FALLBACKS]),
                 resets=self._resets,
+                dense=int(ist[k.I_DENSE]),
+                svd=int(ist[k.I_SVD]),
             )
         return EngineState(
             samples=self._samples,

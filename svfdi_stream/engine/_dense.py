@@ -1,0 +1,221 @@
+"""The dense fallback of the engine: the top eigenvalues of the maintained Gram G = H Hᵀ (numba, private).
+
+When the tracked subspace cannot be certified (σ_r inside a cluster of noise singular values, more rank
+than modes, a dead channel), the engine solves the n × n eigenproblem of the Gram it already maintains
+instead of the SVD of the n × K Hankel H: Householder tridiagonalisation T = Pᵀ G P (about 4/3 n³ flops,
+written out here so that no LAPACK call, work-space query or allocation is made per window), then
+bisection with Sturm counts for the m largest eigenvalues of T only (about 55 n m flops).
+
+Error bound (values only). Householder tridiagonalisation is backward stable: T = Pᵀ (G + E) P with P
+orthogonal and ‖E‖₂ ≤ ‖E‖_F ≤ c n u ‖G‖_F (u the unit round-off, c a small constant; Wilkinson, Higham
+§19.3), and a Sturm count in floating point is the exact count of a matrix T + F with |F| ≤ 2.5 u |T|
+entrywise (Kahan; Demmel §5.3.4), so bisection to an interval of width w gives every eigenvalue of T + F
+to w. Weyl's theorem then puts each computed λ̂_i within
+
+    δ = c n u ‖G‖_F + 5 u ‖T‖ + w   (+ e_G, the round-off of G against the exact H Hᵀ)
+
+of λ_i(H Hᵀ), with no condition on gaps: clusters cost nothing. With c = 2 (``DENSE_C``) this is what
+``dense_bound`` returns. For σ_i = √λ_i, |√λ̂ - √λ| = |λ̂ - λ| / (√λ̂ + √λ), hence
+
+    |σ̂_i - σ_i| <= min(√δ, δ / (√λ̂_i + √max(λ̂_i - δ, 0))),
+
+which is what the engine certifies against its tolerance (relative to σ_1). Since the contract is absolute
+(1e-6 σ_1), the square root is harmless: even σ_i = 0 is within √δ, and δ <= 1e-12 σ_1² already meets
+the contract for every i; here δ is about 1e-13 λ_1 at n = 256, so only σ_i below a few 1e-6 σ_1 can
+miss the tighter default tolerance of 1e-7 σ_1, and those windows go to the SVD of H.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from svfdi_stream.config import JIT
+
+EPS = 2.220446049250313e-16
+DENSE_C = 2.0  # c in the backward-error bound c n u ‖G‖_F of the tridiagonalisation
+
+
+@njit(**JIT)
+def tridiagonalize(G, W, d, e, v, w):
+    """Householder reduction of the symmetric G (n × n, untouched) to tridiagonal (d diagonal, e sub).
+
+    W (n × n) is work space (overwritten with the reduced trailing blocks); v, w are work vectors (n).
+    """
+    n = G.shape[0]
+    W[:, :] = G
+    for k in range(n - 2):
+        m = n - k - 1  # length of the column below the diagonal
+        d[k] = W[k, k]
+        xmax = 0.0
+        for i in range(k + 2, n):
+            xmax = max(xmax, abs(W[i, k]))
+        x0 = W[k + 1, k]
+        if xmax == 0.0:  # already reduced in this column
+            e[k] = x0
+            continue
+        xmax = max(xmax, abs(x0))
+        # the reflector from the column scaled by its largest entry (no overflow or underflow in the norms),
+        # v of unit length so that H = I - 2 v vᵀ
+        s = 0.0
+        for i in range(m):
+            xi = W[k + 1 + i, k] / xmax
+            v[i] = xi
+            s += xi * xi
+        nrm = np.sqrt(s)
+        x0s = v[0]
+        alpha = -nrm if x0s >= 0.0 else nrm
+        v[0] = x0s - alpha
+        vn = np.sqrt(2.0 * (s + nrm * abs(x0s)))  # ‖x̃ - alpha e1‖ (no cancellation: alpha has x̃0's other sign)
+        for i in range(m):
+            v[i] /= vn
+        alpha *= xmax
+        beta = 2.0
+        # p = beta A22 v ; w = p - (beta/2)(vᵀp) v ; A22 -= v wᵀ + w vᵀ
+        # (rows of the symmetric trailing block as columns: axpy form, which vectorises)
+        for i in range(m):
+            w[i] = 0.0
+        for j in range(m):
+            row = W[k + 1 + j]
+            vj = beta * v[j]
+            for i in range(m):
+                w[i] += row[k + 1 + i] * vj
+        vp = 0.0
+        for i in range(m):
+            vp += v[i] * w[i]
+        half = 0.5 * beta * vp
+        for i in range(m):
+            w[i] -= half * v[i]
+        for i in range(m):
+            row = W[k + 1 + i]
+            vi = v[i]
+            wi = w[i]
+            for j in range(m):
+                row[k + 1 + j] -= vi * w[j] + wi * v[j]
+        e[k] = alpha
+    if n >= 2:
+        d[n - 2] = W[n - 2, n - 2]
+        e[n - 2] = W[n - 1, n - 2]
+    d[n - 1] = W[n - 1, n - 1]
+
+
+@njit(**JIT)
+def top_eigenvalues(d, e, e2, k, lam, a, b, q, cnt):
+    """The k largest eigenvalues of the tridiagonal (d, e), largest first, into lam; returns the width w.
+
+    Bisection with Sturm counts (cnt(x) = number of eigenvalues below x, from the signs of the pivots of
+    T - x I) on Gershgorin's interval, down to a width of 4 u max|Gershgorin bound|; the k bisections run
+    side by side (a, b, q, cnt are work vectors of length k), so the pivots' divisions pipeline.
+    """
+    n = d.shape[0]
+    lo = np.inf
+    hi = -np.inf
+    for i in range(n):
+        r = 0.0
+        if i > 0:
+            r += abs(e[i - 1])
+        if i < n - 1:
+            r += abs(e[i])
+        lo = min(lo, d[i] - r)
+        hi = max(hi, d[i] + r)
+    for i in range(n - 1):
+        e2[i] = e[i] * e[i]
+    scale = max(abs(lo), abs(hi))
+    width = 4.0 * EPS * scale + 1e-300
+    tiny = EPS * scale + 1e-300
+    lo -= width
+    hi += width  # strictly above every eigenvalue
+    for j in range(k):
+        a[j] = lo  # invariant: cnt(a_j) <= n - 1 - j < cnt(b_j)
+        b[j] = hi
+    for _it in range(200):
+        if b[0] - a[0] <= width:
+            done = True
+            for j in range(k):
+                if b[j] - a[j] > width:
+                    done = False
+                    break
+            if done:
+                break
+        for j in range(k):
+            x = 0.5 * (a[j] + b[j])
+            lam[j] = x
+            v = d[0] - x
+            q[j] = v
+            cnt[j] = 1 if v < 0.0 else 0
+        for i in range(1, n):
+            di = d[i]
+            ei = e2[i - 1]
+            for j in range(k):
+                v = q[j]
+                if v == 0.0:
+                    v = tiny
+                v = di - lam[j] - ei / v
+                q[j] = v
+                if v < 0.0:
+                    cnt[j] += 1
+        for j in range(k):
+            if cnt[j] <= n - 1 - j:
+                a[j] = lam[j]
+            else:
+                b[j] = lam[j]
+    for j in range(k):
+        lam[j] = 0.5 * (a[j] + b[j])
+    return width
+
+
+@njit(**JIT)
+def dense_bound(n, fro_g, t_norm, width):
+    """δ: every computed eigenvalue is within δ of an exact one of G, in order (see the module docstring)."""
+    return DENSE_C * n * EPS * fro_g + 5.0 * EPS * t_norm + width
+
+
+@njit(**JIT)
+def sigma_error(lam_hat, delta):
+    """Bound on |√λ̂ - √λ| given |λ̂ - λ| <= δ."""
+    lh = max(lam_hat, 0.0)
+    lo = max(lam_hat - delta, 0.0)
+    return min(np.sqrt(delta), delta / (np.sqrt(lh) + np.sqrt(lo) + 1e-300))
+
+
+@njit(**JIT)
+def gram_top(G, k, fro_g, W, wv, cnt, lam):
+    """λ̂_1..λ̂_k of G (largest first) into lam; returns δ (without e_G) for ‖G‖_F = fro_g.
+
+    W (n × n) and wv (5 n + 3 k floats), cnt (k ints) are work space.
+    """
+    n = G.shape[0]
+    d = wv[0:n]
+    e = wv[n : 2 * n]
+    e2 = wv[2 * n : 3 * n]
+    v = wv[3 * n : 4 * n]
+    w = wv[4 * n : 5 * n]
+    o = 5 * n
+    tridiagonalize(G, W, d, e, v, w)
+    tn = 0.0
+    for i in range(n):
+        r = abs(d[i])
+        if i > 0:
+            r += abs(e[i - 1])
+        if i < n - 1:
+            r += abs(e[i])
+        tn = max(tn, r)
+    width = top_eigenvalues(d, e, e2, k, lam, wv[o : o + k], wv[o + k : o + 2 * k], wv[o + 2 * k : o + 3 * k], cnt)
+    return dense_bound(n, fro_g, tn, width)
+
+
+@njit(**JIT)
+def gram_top_vectors(G, k, fro_g, lam, U):
+    """λ̂_1..λ̂_k and their eigenvectors (columns of U, n × k) by LAPACK's eigh; returns δ (without e_G).
+
+    The symmetric QR / divide-and-conquer drivers rest on the same backward-stable Householder reduction,
+    so the same bound holds (their eigenvalue stage is backward stable as well).
+    """
+    n = G.shape[0]
+    ev, vec = np.linalg.eigh(G)
+    for j in range(k):
+        lam[j] = ev[n - 1 - j]
+        U[:, j] = vec[:, n - 1 - j]
+    tn = max(abs(ev[0]), abs(ev[n - 1]))
+    return dense_bound(n, fro_g, tn, 4.0 * EPS * tn)
+
