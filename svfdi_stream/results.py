@@ -64,6 +64,8 @@ class WindowBatch:
     threshold : (n,) float64, the alarm threshold in force
     alarm : (n,) bool, alarm state after this window
     scores : (n, q) float64 or None, isolation score per parameter (``parameters`` names the columns)
+    hankel_sigma : (n, r_h) float64 or None, the r_h largest singular values of each window's data Hankel
+        over its energy ‖H‖_F (whatever the feature); NaN rows for windows that held a NaN or inf sample
     """
 
     t_ns: np.ndarray
@@ -74,12 +76,13 @@ class WindowBatch:
     alarm: np.ndarray
     scores: np.ndarray | None = None
     parameters: Sequence[str] = field(default_factory=tuple)
+    hankel_sigma: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
 
     @staticmethod
-    def empty(rank: int, parameters: Sequence[str] = ()) -> WindowBatch:
+    def empty(rank: int, parameters: Sequence[str] = (), hankel_rank: int | None = None) -> WindowBatch:
         q = len(parameters)
         return WindowBatch(
             t_ns=np.empty(0, np.int64),
@@ -90,6 +93,7 @@ class WindowBatch:
             alarm=np.empty(0, bool),
             scores=np.empty((0, q)) if q else None,
             parameters=tuple(parameters),
+            hankel_sigma=None if hankel_rank is None else np.empty((0, hankel_rank)),
         )
 
 

@@ -155,7 +155,6 @@ def test_bad_arguments():
     with pytest.raises(ConfigError):
         SingularValueFeature(channels=2, rows=2, cols=10, rank=5)
     f = SingularValueFeature(channels=2, rows=2, cols=10, rank=2)
-    with pytest.raises(DataError):
-        f.update(np.full((20, 2), np.nan))
+    assert np.isnan(f.update(np.full((20, 2), np.nan))).all()  # NaN is a gap: NaN windows, no error
     with pytest.raises(DataError):
         f.update(np.zeros((20, 3)))

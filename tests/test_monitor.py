@@ -111,7 +111,7 @@ def test_summary_fields(signature, k2_run):
     mon.update(k2_run.y, k2_run.t_ns)
     mon.finish()
     s = mon.summary(int(k2_run.t_ns[0]))
-    assert set(s) == {"windows", "first_alarm_s", "config", "alarms"}
+    assert set(s) == {"windows", "nan_windows", "first_alarm_s", "config", "alarms"}
     a = s["alarms"][0]
     assert set(a) == {"raised_s", "cleared_s", "onset_s", "statistic", "isolation_at_raise", "isolation"}
     assert a["cleared_s"] is None  # still raised at the end

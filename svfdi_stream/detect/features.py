@@ -24,9 +24,13 @@ features for the singular values, vec([U0 U0⊥]ᵀ Hw V0) for the subspace); th
 many windows, passed to ``from_pooled``, gives the unregularised feature of all those windows together,
 which is what the isolation's drift estimate uses.
 
-Every stage is streaming-exact: the anti-alias filter keeps its state (``sosfilt`` with ``zi``) and the
-decimation phase is counted in input samples, so any split of the input into blocks gives the same
-windows.
+Both read their windows from the one streaming path of :mod:`svfdi_stream.detect.windowing` (numba
+decimator → ring buffer → windows every ``hop`` decimated samples): the subspace feature from sliding
+lag products (:mod:`svfdi_stream.engine.lag_products`: O(L p²) per sample, O(L² p²) to assemble a window's
+H, independent of K; exact rebuild every ``refresh`` samples), the singular values from ``WindowSVD``.
+Every window also carries ``hankel_sigma`` (the data Hankel's normalised σ_1..σ_r, whatever the
+feature), and a window holding a NaN or inf sample is a row of NaN. Any split of the input into blocks
+gives the same windows, to round-off.
 """
 
 from __future__ import annotations
@@ -36,75 +40,21 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
-from scipy import signal
 
+from svfdi_stream.detect.windowing import (
+    Decimator,
+    Windowed,
+    anti_alias_sos,
+    hankel_energy,
+    hankel_weights,
+    positive_int,
+)
+from svfdi_stream.engine.lag_products import lag_capacity, lag_history, sliding_correlation_hankels
 from svfdi_stream.engine.window_svd import WindowSVD
 from svfdi_stream.errors import ConfigError, DataError
 
 __all__ = ["Decimator", "SubspaceReference", "SingularValueFeature", "SubspaceFeature", "anti_alias_sos",
            "fit_subspace_reference", "correlation_hankel"]
-
-
-def anti_alias_sos(factor: int) -> np.ndarray | None:
-    """Chebyshev I low-pass (order 8, 0.05 dB ripple) at 0.8 of the decimated Nyquist; None for Q = 1."""
-    if factor == 1:
-        return None
-    return signal.cheby1(8, 0.05, 0.8 / factor, output="sos")
-
-
-def _positive_int(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or int(value) < 1:
-        raise ConfigError(f"{name} must be a positive integer, got {value!r}", field=name)
-    return int(value)
-
-
-def _samples(y: np.ndarray, channels: int) -> np.ndarray:
-    arr = np.asarray(y, dtype=np.float64)
-    if arr.ndim == 1 and channels == 1:
-        arr = arr[:, None]
-    if arr.ndim != 2 or arr.shape[1] != channels:
-        raise DataError(f"expected samples of shape (n, {channels}), got {np.shape(y)}", field="y")
-    if not np.all(np.isfinite(arr)):
-        raise DataError("samples contain NaN or infinity", field="y")
-    return arr
-
-
-class Decimator:
-    """Streaming anti-alias filter and down-sampling by ``factor``.
-
-    ``update(y)`` returns the decimated samples produced by the block and the input index (counted from
-    the first sample since the last reset) of each one. Output k is the filtered sample at input index
-    k·Q + Q - 1.
-    """
-
-    def __init__(self, *, channels: int, factor: int) -> None:
-        self.channels = _positive_int("channels", channels)
-        self.factor = _positive_int("decimate", factor)
-        self._sos = anti_alias_sos(self.factor)
-        self.reset()
-
-    def reset(self) -> None:
-        self._zi = None if self._sos is None else np.zeros((self._sos.shape[0], 2, self.channels))
-        self._seen = 0
-
-    def update(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        y = _samples(y, self.channels)
-        n = y.shape[0]
-        if n == 0:
-            return np.empty((0, self.channels)), np.empty(0, np.int64)
-        if self._sos is not None:
-            if self._seen == 0:
-                # start in steady state for the first sample (no start-up transient from an offset)
-                self._zi = signal.sosfilt_zi(self._sos)[:, :, None] * y[0][None, None, :]
-            z, self._zi = signal.sosfilt(self._sos, y, axis=0, zi=self._zi)
-        else:
-            z = y
-        q = self.factor
-        first = (-(self._seen + 1)) % q  # offset in this block of the first output (index ≡ q-1 mod q)
-        picks = np.arange(first, n, q)
-        idx = self._seen + picks
-        self._seen += n
-        return z[picks], idx
 
 
 @dataclass(frozen=True)
@@ -171,7 +121,7 @@ def fit_subspace_reference(segments: list[np.ndarray], *, rows: int, rank: int |
     ``rank`` None picks the largest gap among the leading canonical correlations; ``extra`` (m) defaults
     to min(pL - r, 2r).
     """
-    L = _positive_int("rows", rows)
+    L = positive_int("rows", rows)
     x_all = np.vstack(segments)
     mean = x_all.mean(axis=0)
     scale = x_all.std(axis=0)
@@ -212,82 +162,7 @@ def choose_rank(s: np.ndarray, limit: int = 24) -> int:
     return int(np.nonzero(ratios >= 0.8 * ratios.max())[0][0] + 1)
 
 
-class _Windowed:
-    """Shared streaming machinery: decimate, standardise, buffer, emit a window every ``hop`` samples."""
-
-    span: int  # decimated samples per window
-
-    def __init__(self, *, channels: int, decimate: int, hop: int, mean: np.ndarray, scale: np.ndarray) -> None:
-        self.channels = _positive_int("channels", channels)
-        self.hop = _positive_int("hop", hop)
-        self._dec = Decimator(channels=self.channels, factor=decimate)
-        self._mean = np.asarray(mean, float).reshape(self.channels)
-        self._scale = np.asarray(scale, float).reshape(self.channels)
-        self.end_index = np.empty(0, np.int64)
-        self.pool = np.empty((0, 0))
-        self.sigma = np.empty((0, 0))
-        self.reset()
-
-    @property
-    def decimate(self) -> int:
-        return self._dec.factor
-
-    def reset(self) -> None:
-        """Forget the buffered samples (after a gap): the next window needs a full span of new samples."""
-        self._dec.reset()
-        self._buf = np.empty((0, self.channels))
-        self._buf_idx = np.empty(0, np.int64)
-        self._count = 0  # decimated samples since reset
-
-    def update(self, y: np.ndarray) -> np.ndarray:
-        """Consume input samples; return the features of every window completed, (n_windows, dim).
-
-        After the call, ``end_index`` holds each window's last input sample (counted since the last
-        reset), ``sigma`` the display values and ``pool`` the pool vectors.
-        """
-        z, idx = self._dec.update(y)
-        z = (z - self._mean) / self._scale
-        self._stream(z)
-        buf = np.concatenate([self._buf, z])
-        bidx = np.concatenate([self._buf_idx, idx])
-        start_count = self._count - self._buf.shape[0]  # decimated count of buf[0]
-        self._count += z.shape[0]
-        W, h = self.span, self.hop
-        # windows end at decimated counts c (exclusive end) with c >= W and (c - W) % h == 0
-        first = max(W, start_count + W)
-        first += (-(first - W)) % h
-        ends = np.arange(first, self._count + 1, h)
-        feats, pools, sig = [], [], []
-        for c in ends:
-            lo = c - W - start_count
-            f, pv, s = self._window(buf[lo:lo + W])
-            feats.append(f)
-            pools.append(pv)
-            sig.append(s)
-        self.end_index = bidx[ends - 1 - start_count] if len(ends) else np.empty(0, np.int64)
-        keep = min(buf.shape[0], W - 1)
-        self._buf = buf[buf.shape[0] - keep:].copy()
-        self._buf_idx = bidx[bidx.shape[0] - keep:].copy()
-        dim, pdim, sdim = self.dims
-        self.pool = np.array(pools).reshape(len(ends), pdim)
-        self.sigma = np.array(sig).reshape(len(ends), sdim)
-        return np.array(feats).reshape(len(ends), dim)
-
-    @property
-    def dims(self) -> tuple[int, int, int]:  # (feature, pool, sigma) dimensions
-        raise NotImplementedError
-
-    def _stream(self, z: np.ndarray) -> None:
-        """See each decimated, standardised block before its windows are cut (streaming features)."""
-
-    def _window(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        raise NotImplementedError
-
-    def from_pooled(self, pool_mean: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
-
-
-class SingularValueFeature(_Windowed):
+class SingularValueFeature(Windowed):
     """The paper's feature: r largest singular values of the raw-data pL × K block Hankel, normalised.
 
     Examples
@@ -301,9 +176,9 @@ class SingularValueFeature(_Windowed):
     def __init__(self, *, channels: int, rows: int, cols: int, rank: int, hop: int = 1, decimate: int = 1,
                  normalise: str = "energy", mean: np.ndarray | None = None, scale: np.ndarray | None = None,
                  method: str = "fast") -> None:
-        self.rows = _positive_int("rows", rows)
-        self.cols = _positive_int("cols", cols)
-        self.rank = _positive_int("rank", rank)
+        self.rows = positive_int("rows", rows)
+        self.cols = positive_int("cols", cols)
+        self.rank = positive_int("rank", rank)
         if normalise not in ("energy", "sigma1", "raw"):
             raise ConfigError(f"normalise must be energy, sigma1 or raw, got {normalise!r}", field="normalise")
         if self.rank > min(channels * self.rows, self.cols):
@@ -311,16 +186,14 @@ class SingularValueFeature(_Windowed):
                               field="rank")
         self.normalise = normalise
         self.span = self.rows + self.cols - 1
-        p = _positive_int("channels", channels)
+        p = positive_int("channels", channels)
         # σ_1..σ_r of every window from the streaming engine (its windows end where ours do: every hop-th
         # decimated sample once a span has been seen, restarting at reset); "exact" rebuilds and calls LAPACK
         self._engine = WindowSVD(channels=p, rows=self.rows, cols=self.cols, rank=self.rank, hop=hop,
                                  method=method)
         self._pending: deque[np.ndarray] = deque()
-        # multiplicity of each window sample in H (for ‖H‖_F² = Σ_j w_j ‖x_j‖², the energy normalisation)
-        j = np.arange(self.span)
-        self._weights = np.minimum.reduce([j + 1, np.full_like(j, self.rows), np.full_like(j, self.cols),
-                                           self.span - j]).astype(float)
+        self._weights = hankel_weights(self.rows, self.cols)  # ‖H‖_F² = Σ_j w_j ‖x_j‖²
+        self._hs = np.empty((0, self.rank))
         super().__init__(channels=p, decimate=decimate, hop=hop,
                          mean=np.zeros(p) if mean is None else mean, scale=np.ones(p) if scale is None else scale)
 
@@ -336,21 +209,32 @@ class SingularValueFeature(_Windowed):
     def dims(self) -> tuple[int, int, int]:
         return self.rank, self.rank, self.rank
 
-    def _window(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        top = self._pending.popleft()  # this window's σ_1..σ_r, computed by the engine in _stream
-        if self.normalise == "energy":  # Σ σ_i² = ‖H‖_F², from the samples (no full SVD)
-            f = top / max(np.sqrt(float(self._weights @ np.einsum("ij,ij->i", x, x))), 1e-300)
+    @property
+    def hankel_rank(self) -> int:
+        return self.rank
+
+    def _windows(self, x: np.ndarray, lo: np.ndarray, count: int, n_new: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # this piece's windows' σ_1..σ_r, computed by the engine in _stream
+        top = np.array([self._pending.popleft() for _ in lo]).reshape(len(lo), self.rank)
+        # Σ σ_i² = ‖H‖_F², from the samples (no full SVD): the energy normalisation, also hankel_sigma
+        self._hs = top / np.maximum(hankel_energy(x, lo, self._weights), 1e-300)[:, None]
+        if self.normalise == "energy":
+            f = self._hs
         elif self.normalise == "sigma1":
-            f = top / max(top[0], 1e-300)
+            f = top / np.maximum(top[:, :1], 1e-300)
         else:
-            f = top.copy()
+            f = top
         return f, f, f
+
+    def _hankel_sigma(self, piece: np.ndarray, x: np.ndarray, lo: np.ndarray) -> np.ndarray:
+        return self._hs.copy()
 
     def from_pooled(self, pool_mean: np.ndarray) -> np.ndarray:
         return np.asarray(pool_mean, float)
 
 
-class SubspaceFeature(_Windowed):
+class SubspaceFeature(Windowed):
     """The tilt of the window's CVA-weighted correlation Hankel against the nominal subspace.
 
     ``cols`` K is the number of columns of the future/past data Hankels: a window spans 2L + K - 1
@@ -359,8 +243,8 @@ class SubspaceFeature(_Windowed):
 
     def __init__(self, *, channels: int, rows: int, cols: int, hop: int, decimate: int,
                  reference: SubspaceReference) -> None:
-        self.rows = _positive_int("rows", rows)
-        self.cols = _positive_int("cols", cols)
+        self.rows = positive_int("rows", rows)
+        self.cols = positive_int("cols", cols)
         self.ref = reference
         pL = channels * self.rows
         if reference.Wf.shape != (pL, pL):
@@ -368,28 +252,55 @@ class SubspaceFeature(_Windowed):
         self.rank = reference.U0.shape[1]
         self.extra = reference.U0perp.shape[1]
         self.span = 2 * self.rows + self.cols - 1
+        self.history = lag_history(self.rows, self.cols)
         self._Ubig = np.hstack([reference.U0, reference.U0perp])  # (pL, r + m)
         # Z = [U0 U0⊥]ᵀ Wf H Wpᵀ V0 = (Ubigᵀ Wf) H (Wpᵀ V0): fold the fixed factors once
-        self._Lf = self._Ubig.T @ reference.Wf
-        self._Rp = reference.Wp.T @ reference.V0
-        super().__init__(channels=channels, decimate=decimate, hop=hop, mean=reference.mean, scale=reference.scale)
+        self._Lf = np.ascontiguousarray(self._Ubig.T @ reference.Wf)
+        self._Rp = np.ascontiguousarray(reference.Wp.T @ reference.V0)
+        # sliding lag products Q_ℓ(m), ℓ = 1..2L-1, at the last L + K + 1 positions (engine.lag_products)
+        self._Qb = np.zeros((lag_capacity(self.rows, self.cols), 2 * self.rows - 1, channels, channels))
+        self.refresh = max(4096, 4 * (self.rows + self.cols))
+        super().__init__(channels=channels, decimate=decimate, hop=hop, mean=reference.mean, scale=reference.scale,
+                         hankel_rows=self.rows, hankel_rank=self.rank)
 
     @property
     def dims(self) -> tuple[int, int, int]:
         r, m = self.rank, self.extra
         return m * r, (r + m) * r, r
 
+    def _windows(self, x: np.ndarray, lo: np.ndarray, count: int, n_new: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pL, n = self.channels * self.rows, len(lo)
+        H = np.empty((n, pL, pL))
+        got = sliding_correlation_hankels(x, count, n_new, self._Qb, self.rows, self.cols, self.hop,
+                                          self.refresh, H)
+        if got != n:  # the kernel and the windowing count windows alike
+            raise AssertionError(f"lag-product kernel gave {got} windows, expected {n}")
+        return self._features(H)
+
     def _window(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One window from its samples (the plain definition: H = Yf Ypᵀ / K)."""
         Yf, Yp = _future_past(x, self.rows)
-        # Z = Lf Yf Ypᵀ Rp / K, multiplied from the right: the thin (K × r) factor first keeps every product
-        # O(pL K r) instead of O((r + m) pL K) for Lf Yf (3x fewer flops at the default configuration)
-        Z = self._Lf @ (Yf @ (Yp.T @ self._Rp)) / Yf.shape[1]  # (r + m, r)
-        r = self.rank
-        Y, X = Z[:r], Z[r:]
-        sy = np.linalg.svd(Y, compute_uv=False)
-        eps = self.ref.ridge * float(np.mean(sy))
-        T = np.linalg.solve(Y @ Y.T + eps * eps * np.eye(r), Y @ X.T).T  # X Yᵀ (Y Yᵀ + ε² I)⁻¹
-        return T.ravel(), Z.ravel(), _angle_tangents(X, Y)
+        f, pv, s = self._features((Yf @ Yp.T / Yf.shape[1])[None])
+        return f[0], pv[0], s[0]
+
+    def _features(self, H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Tilt, pool vector and angle tangents of correlation Hankels H (n, pL, pL), batched."""
+        r, n = self.rank, H.shape[0]
+        if n == 0:
+            return np.empty((0, self.dims[0])), np.empty((0, self.dims[1])), np.empty((0, r))
+        Z = self._Lf @ (H @ self._Rp)  # (n, r + m, r) = [U0 U0⊥]ᵀ Wf H Wpᵀ V0
+        Y, X = Z[:, :r], Z[:, r:]
+        ok = np.isfinite(Z).all(axis=(1, 2))
+        Y0 = np.where(ok[:, None, None], Y, np.eye(r))
+        X0 = np.where(ok[:, None, None], X, 0.0)
+        sy = np.linalg.svd(Y0, compute_uv=False)
+        eps = self.ref.ridge * sy.mean(axis=1)
+        A = Y0 @ Y0.transpose(0, 2, 1) + (eps * eps)[:, None, None] * np.eye(r)
+        T = np.linalg.solve(A, Y0 @ X0.transpose(0, 2, 1)).transpose(0, 2, 1)  # X Yᵀ (Y Yᵀ + ε² I)⁻¹
+        tan = _angle_tangents(X0, Y0)
+        T[~ok], tan[~ok] = np.nan, np.nan
+        return T.reshape(n, -1), Z.reshape(n, -1), tan
 
     def from_pooled(self, pool_mean: np.ndarray) -> np.ndarray:
         r = self.rank
@@ -402,12 +313,15 @@ class SubspaceFeature(_Windowed):
 
 
 def _angle_tangents(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """Singular values of X Y⁻¹, largest first (inf when Y is singular)."""
+    """Singular values of X Y⁻¹ per window (X (n, m, r), Y (n, r, r)), largest first; inf where Y is singular."""
+    n, r = Y.shape[0], Y.shape[1]
+    out = np.zeros((n, r))
     try:
-        T = np.linalg.solve(Y.T, X.T).T
-    except np.linalg.LinAlgError:
-        return np.full(Y.shape[0], np.inf)
+        T = np.linalg.solve(Y.transpose(0, 2, 1), X.transpose(0, 2, 1)).transpose(0, 2, 1)
+    except np.linalg.LinAlgError:  # some window singular: one at a time
+        for i in range(n):
+            out[i] = _angle_tangents(X[i:i + 1], Y[i:i + 1])[0] if n > 1 else np.inf
+        return out
     s = np.linalg.svd(T, compute_uv=False)
-    out = np.zeros(Y.shape[0])
-    out[:len(s)] = s
+    out[:, :s.shape[1]] = s
     return out

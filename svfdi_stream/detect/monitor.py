@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from svfdi_stream.detect.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus
-from svfdi_stream.errors import DataError
 from svfdi_stream.detect.isolation import rank_parameters
+from svfdi_stream.errors import DataError
 from svfdi_stream.results import AlarmEvent, Hypothesis, WindowBatch
 
 __all__ = ["Monitor", "MonitorUpdate"]
@@ -93,6 +93,7 @@ class Monitor:
         self._state = AlarmState(raise_windows=raise_windows, clear_windows=clear_windows, clear_ratio=clear_ratio)
         self._pooled0 = np.asarray(signature.stats.get("pooled_nominal", np.zeros(mean.shape)), float)
         self._window = 0
+        self._nan_windows = 0
         self._samples_since_reset = 0
         self._t_hist: deque[int] = deque(maxlen=HISTORY_WINDOWS)
         self._cum_hist: deque[np.ndarray] = deque(maxlen=HISTORY_WINDOWS)
@@ -129,6 +130,11 @@ class Monitor:
     def windows(self) -> int:
         return self._window
 
+    @property
+    def nan_windows(self) -> int:
+        """Windows that held a NaN or inf sample (NaN statistics, skipped by the tests)."""
+        return self._nan_windows
+
     # ------------------------------------------------------------------ streaming
     def reset(self) -> None:
         """After a gap in the stream: windows restart from new samples; the alarm state is kept."""
@@ -145,24 +151,35 @@ class Monitor:
         feats = self._feature.update(y)
         n = feats.shape[0]
         q = len(self.parameters)
+        hr = self._feature.hankel_rank
         if n == 0:
             self.last_ratios = {}
             self._samples_since_reset += y.shape[0]
-            return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters))
+            return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters, hankel_rank=hr))
         ends = self._feature.end_index - self._samples_since_reset
         t_end = t_ns[ends]
         self._samples_since_reset += y.shape[0]
         pools = self._feature.pool
-        stat_o = self._omnibus.update(feats) / self._h_omni
+        # a window that held a NaN or inf sample is a gap: its statistics are NaN, the tests skip it
+        good = np.isfinite(feats).all(axis=1)
+        self._nan_windows += int(n - good.sum())
+
+        def spread(v: np.ndarray) -> np.ndarray:  # per good window → per window, NaN for the bad ones
+            out = np.full((n, *v.shape[1:]), np.nan)
+            out[good] = v
+            return out
+
+        fg = feats[good]
+        stat_o = spread(self._omnibus.update(fg) / self._h_omni)
         ratio = stat_o.copy()
         scores = np.zeros((n, q)) if q else None
         z = None
         if self._glr is not None:
-            g = self._glr.update(feats)
+            g = spread(self._glr.update(fg))
             ratio = np.maximum(ratio, g / self._h_glr)
             primary = g
             if self._dcusum is not None:
-                z = self._glr.standardised(feats)
+                z = spread(self._glr.standardised(fg))
         else:
             primary = stat_o * self._h_omni
         alarm = np.empty(n, bool)
@@ -172,6 +189,12 @@ class Monitor:
             per_test["glr"] = g / self._h_glr
         index = np.arange(self._window, self._window + n, dtype=np.int64)
         for i in range(n):
+            if not good[i]:
+                per_test["cusum"][i] = np.nan
+                alarm[i] = self._state.active
+                if scores is not None:
+                    scores[i] = scores[i - 1] if i else np.nan
+                continue
             t = int(t_end[i])
             self._reset_hist.append(t)
             if z is not None:
@@ -212,7 +235,7 @@ class Monitor:
         self.last_ratios = per_test
         batch = WindowBatch(t_ns=t_end.astype(np.int64), index=index, sigma=self._feature.sigma.copy(),
                             statistic=ratio, threshold=np.ones(n), alarm=alarm, scores=scores,
-                            parameters=self.parameters)
+                            parameters=self.parameters, hankel_sigma=self._feature.hankel_sigma.copy())
         return MonitorUpdate(batch, events)
 
     def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[Hypothesis, ...]:
@@ -254,5 +277,5 @@ class Monitor:
                    "statistic": a.statistic,
                    "isolation_at_raise": [h.to_json() for h in a.at_raise],
                    "isolation": [h.to_json() for h in a.latest]} for a in self._alarms]
-        return {"windows": int(self._window), "first_alarm_s": alarms[0]["raised_s"] if alarms else None,
-                "config": self.config, "alarms": alarms}
+        return {"windows": int(self._window), "nan_windows": int(self._nan_windows),
+                "first_alarm_s": alarms[0]["raised_s"] if alarms else None, "config": self.config, "alarms": alarms}

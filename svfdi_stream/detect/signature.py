@@ -38,7 +38,6 @@ from scipy import stats as _st
 
 from svfdi_stream.detect.autoconfig import Config, auto_configure
 from svfdi_stream.detect.comparator import Cusum, DirectionalCusum
-from svfdi_stream.errors import ConfigError, DataError, SignatureError
 from svfdi_stream.detect.features import (
     Decimator,
     SingularValueFeature,
@@ -54,6 +53,7 @@ from svfdi_stream.detect.isolation import (
     labelled_directions,
     model_directions,
 )
+from svfdi_stream.errors import ConfigError, DataError, SignatureError
 
 FORMAT = "svfdi-signature"
 VERSION = 1

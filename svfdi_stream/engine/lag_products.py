@@ -1,0 +1,166 @@
+"""Streaming kernels under the windowed features: the anti-alias decimator and sliding lag products.
+
+Symbols: p channels, L block rows, K columns, n = pL; a window is the last N = 2L + K - 1 decimated
+samples x(w0 .. w0 + N - 1) (counted from 0 since the last reset). Its future/past data Hankels Yf, Yp
+(n × K, column t = x(w0+t+L .. w0+t+2L-1) and x(w0+t+L-1 .. w0+t)) give the correlation Hankel
+
+    H = Yf Ypᵀ / K,   H_ij = Σ_{t<K} x(w0+t+L+i) x(w0+t+L-1-j)ᵀ / K   (p × p block, lag ℓ = i + j + 1).
+
+Sliding lag products. With the running sums (indexed by the *later* sample u)
+
+    Q_ℓ(m) = Σ_{u<m} x(u) x(u-ℓ)ᵀ      (ℓ = 1 .. 2L-1; terms with u - ℓ < 0 left out)
+
+each block is one difference: H_ij = (Q_ℓ(w0+L+i+K) - Q_ℓ(w0+L+i)) / K. A new sample costs the 2L - 1
+products x(u) x(u-ℓ)ᵀ (O(L p²)); a window costs the assembly of H from 2 L² blocks (O(L² p²)), both
+independent of K. ``Q`` keeps the values at the last L + K + 1 positions in a circular buffer; every
+``refresh`` samples it is rebuilt from the samples with the origin moved to the oldest kept position, so
+round-off never accumulates over more than ``refresh + L + K`` terms. The rebuild times are counted in
+samples, so any split of the stream into blocks gives bit-identical windows.
+
+Non-finite samples count as zero in the sums (so nothing is poisoned and they leave the sums exactly);
+the caller marks the windows that held one.
+
+Decimation. ``sos_decimate`` runs the cascaded second-order sections (transposed direct form II, as
+``scipy.signal.sosfilt``) and keeps every ``q``-th output, at input indices ≡ q - 1 (mod q). The filter
+starts in steady state for its first sample; a non-finite input sample makes the next decimated output a
+row of NaN and restarts the filter (in steady state) at the next finite sample.
+
+The public wrappers are the feature classes of :mod:`svfdi_stream.detect.features`; these kernels take
+only arrays and scalars.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from svfdi_stream.config import JIT
+
+__all__ = ["lag_capacity", "lag_history", "sliding_correlation_hankels", "sos_decimate"]
+
+
+def lag_capacity(rows: int, cols: int) -> int:
+    """Positions of Q kept (L + K + 1)."""
+    return rows + cols + 1
+
+
+def lag_history(rows: int, cols: int) -> int:
+    """Samples before the newest one the kernel may read (rebuild: L + K + 2L - 1 back)."""
+    return 3 * rows + cols + 1
+
+
+@njit(**JIT)
+def _finite_row(x, u):
+    for a in range(x.shape[1]):
+        v = x[u, a]
+        if not (v - v == 0.0):  # NaN or ±inf
+            return False
+    return True
+
+
+@njit(**JIT)
+def _accumulate(x, xo, u, Qb, src, dst, nl):
+    """Qb[dst] = Qb[src] + Σ_ℓ x(u) x(u-ℓ)ᵀ (x holds count xo at row 0; bad rows count as zero)."""
+    p = x.shape[1]
+    Qb[dst] = Qb[src]
+    iu = u - xo
+    if not _finite_row(x, iu):
+        return
+    for lag in range(1, nl + 1):
+        iv = iu - lag
+        if u - lag < 0:
+            break
+        if not _finite_row(x, iv):
+            continue
+        for a in range(p):
+            xa = x[iu, a]
+            for b in range(p):
+                Qb[dst, lag - 1, a, b] += xa * x[iv, b]
+
+
+@njit(**JIT)
+def sliding_correlation_hankels(x, count, n_new, Qb, L, K, hop, refresh, H):
+    """Consume the last ``n_new`` rows of ``x``; write the correlation Hankel of every window they end.
+
+    x : (m, p) the newest samples, oldest first; row m - n_new is sample number ``count``; it must hold
+        ``lag_history(L, K)`` samples before it (or every sample since the reset)
+    Qb : (L + K + 1, 2L - 1, p, p) state, circular in the position m
+    H : (max_windows, pL, pL) output; returns the number of windows written (ends: every hop-th count
+        from N on, where N = 2L + K - 1 and a window's end is the count after its last sample)
+    """
+    m, p = x.shape
+    cap = Qb.shape[0]
+    nl = 2 * L - 1
+    N = 2 * L + K - 1
+    xo = count + n_new - m  # count of x[0]
+    nw = 0
+    for u in range(count, count + n_new):
+        if u == 0:
+            Qb[0] = 0.0
+        if refresh > 0 and u > 0 and u % refresh == 0:
+            # exact rebuild: origin at the oldest kept position m0, Q(m0) = 0
+            m0 = u - cap + 1
+            if m0 < 0:
+                m0 = 0
+            Qb[m0 % cap] = 0.0
+            for v in range(m0, u):
+                _accumulate(x, xo, v, Qb, v % cap, (v + 1) % cap, nl)
+        _accumulate(x, xo, u, Qb, u % cap, (u + 1) % cap, nl)
+        e = u + 1
+        if e >= N and (e - N) % hop == 0:
+            w0 = e - N
+            for i in range(L):
+                hi = (w0 + L + i + K) % cap
+                lo = (w0 + L + i) % cap
+                for j in range(L):
+                    lag = i + j + 1
+                    for a in range(p):
+                        for b in range(p):
+                            H[nw, i * p + a, j * p + b] = (Qb[hi, lag - 1, a, b] - Qb[lo, lag - 1, a, b]) / K
+            nw += 1
+    return nw
+
+
+@njit(**JIT)
+def sos_decimate(y, sos, zi, zi_unit, q, seen, state, out):
+    """Filter ``y`` (n, p) with ``sos`` (s, 6) from state ``zi`` (s, 2, p), keep every q-th output.
+
+    zi_unit : (s, 2) steady-state state for a unit input (``scipy.signal.sosfilt_zi``)
+    seen : input samples before this block (since the reset)
+    state : int64 (2,) flags, in/out: [0] the filter must (re)start at the next finite sample,
+            [1] a non-finite sample arrived since the last output
+    out : (n // q + 1, p); returns the number of outputs written
+    """
+    n, p = y.shape
+    s = sos.shape[0]
+    k = 0
+    for t in range(n):
+        fin = _finite_row(y, t)
+        if not fin:
+            state[0] = 1
+            state[1] = 1
+        elif state[0] == 1:
+            for j in range(s):
+                for a in range(p):
+                    zi[j, 0, a] = zi_unit[j, 0] * y[t, a]
+                    zi[j, 1, a] = zi_unit[j, 1] * y[t, a]
+            state[0] = 0
+        emit = (seen + t + 1) % q == 0
+        if fin:
+            for a in range(p):
+                v = y[t, a]
+                for j in range(s):
+                    b0 = sos[j, 0]
+                    w = b0 * v + zi[j, 0, a]
+                    zi[j, 0, a] = sos[j, 1] * v - sos[j, 4] * w + zi[j, 1, a]
+                    zi[j, 1, a] = sos[j, 2] * v - sos[j, 5] * w
+                    v = w
+                if emit:
+                    out[k, a] = v
+        if emit:
+            if state[1] == 1:
+                for a in range(p):
+                    out[k, a] = np.nan
+                state[1] = 0
+            k += 1
+    return k
