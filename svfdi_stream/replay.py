@@ -219,6 +219,7 @@ def replay_file(
             from svfdi_stream.io.writer import OutputRecording
 
             sinks.append(OutputRecording(output, channels=recording.channels, rank=monitor.rank,
+                         hankel_rank=monitor.hankel_rank,
                                          parameters=monitor.parameters,
                                          metadata=output_metadata(signature, monitor, recording)))
         for extra in extra_sinks:

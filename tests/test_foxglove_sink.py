@@ -126,18 +126,19 @@ def _decoder(ch: dict):
 
 def batch(n: int, rank: int = 3, start: int = 0, alarm_from: int | None = None) -> WindowBatch:
     idx = np.arange(start, start + n, dtype=np.int64)
+    hankel = np.column_stack([0.5 / (k + 1) + 0.001 * idx for k in range(2)])
     sigma = np.column_stack([1.0 / (k + 1) + 0.01 * idx for k in range(rank)])
     stat = 0.1 * idx
     stat[0] = np.nan  # not finite: must still be valid JSON
     alarm = np.zeros(n, bool) if alarm_from is None else idx >= alarm_from
     return WindowBatch(t_ns=1_000_000_000 + idx * 10_000_000, index=idx, sigma=sigma, statistic=stat,
                        threshold=np.full(n, 2.0), alarm=alarm, scores=np.column_stack([idx * 0.0 + 1, idx * 0.5]),
-                       parameters=("k1", "k2"))
+                       parameters=("k1", "k2"), hankel_sigma=hankel)
 
 
 @pytest.fixture()
 def sink():
-    s = FoxgloveSink(channels=["y0", "y1"], rank=3, parameters=["k1", "k2"], port=0)
+    s = FoxgloveSink(channels=["y0", "y1"], rank=3, parameters=["k1", "k2"], port=0, hankel_rank=2)
     yield s
     s.close()
 
@@ -153,7 +154,8 @@ def test_client_subscribes_and_receives_sigma_and_log(sink):
         win = ads[WINDOWS_TOPIC]
         assert win["encoding"] == "json" and win["schemaEncoding"] == "jsonschema"
         schema = json.loads(win["schema"])
-        assert {"sigma", "statistic", "threshold"} <= set(schema["properties"])
+        assert {"sigma", "hankel_sigma", "statistic", "threshold"} <= set(schema["properties"])
+        assert schema["properties"]["hankel_sigma"]["minItems"] == 2
         assert ads[LOG_TOPIC]["schemaName"] == "foxglove.Log" and ads[LOG_TOPIC]["encoding"] == "protobuf"
 
         sink.on_samples(np.arange(3), np.zeros((3, 2)))
@@ -173,6 +175,7 @@ def test_client_subscribes_and_receives_sigma_and_log(sink):
     assert t == 1_000_000_000 and first["t_ns"] == t
     assert first["statistic"] is None  # NaN sent as null
     np.testing.assert_allclose([m["sigma"] for _, m in windows], batch(50).sigma)
+    np.testing.assert_allclose([m["hankel_sigma"] for _, m in windows], batch(50).hankel_sigma)
     assert windows[-1][1]["threshold"] == 2.0 and windows[-1][1]["scores"] == [1.0, 24.5]
 
     logs = [m for _, m in client.messages[LOG_TOPIC]]

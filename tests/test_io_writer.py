@@ -238,3 +238,23 @@ def test_sigterm_becomes_a_clean_finish(tmp_path):
     assert signal.getsignal(signal.SIGTERM) is before
     got = read_output(path)
     assert len(got.windows) == 7 and got.metadata["svfdi.status"]["status"] == "interrupted"
+
+
+def test_output_carries_hankel_sigma_and_counts_nan_windows(tmp_path):
+    """hankel_sigma round-trips per window; windows with a NaN statistic (a gap in the data) are counted."""
+    path = tmp_path / "out.mcap"
+    a = _windows()
+    hs = np.sort(np.random.default_rng(3).random((50, 4)), axis=1)[:, ::-1]
+    hs[7] = np.nan
+    stat = a.statistic.copy()
+    stat[[7, 8]] = np.nan
+    a = WindowBatch(t_ns=a.t_ns, index=a.index, sigma=a.sigma, statistic=stat, threshold=a.threshold,
+                    alarm=a.alarm, scores=a.scores, parameters=a.parameters, hankel_sigma=hs)
+    with OutputRecording(path, channels=["y0", "y1"], rank=3, parameters=["k1", "k2"], hankel_rank=4) as out:
+        out.on_windows(a)
+    got = read_output(path)
+    np.testing.assert_array_equal(got.windows.hankel_sigma, hs)
+    assert got.metadata["svfdi.status"]["nan_windows"] == "2"
+    with OutputRecording(tmp_path / "bad.mcap", channels=["y0"], rank=3, hankel_rank=2) as out, \
+            pytest.raises(ConfigError, match="hankel_sigma"):
+        out.on_windows(a)

@@ -606,3 +606,23 @@ def test_connect_streams_to_a_running_rerun_server(tmp_path, rerun_cli_env):
                 break
             except subprocess.TimeoutExpired:
                 continue
+
+
+def test_replay_rrd_has_the_hankel_singular_values_panel(replayed):
+    """Every run carries the data Hankel's σ (whatever the feature): its entity holds the output MCAP's
+    hankel_sigma row for row, and the default blueprint shows it in a "Hankel singular values" panel."""
+    rrd, summary, output = replayed
+    from svfdi_stream.sinks.rerun import ENTITY_HANKEL_SIGMA
+
+    hs = output.windows.hankel_sigma
+    assert hs is not None and hs.shape == (summary["windows"], summary["config"]["rank"])
+    assert np.all(np.diff(hs, axis=1) <= 0) and np.all((hs > 0) & (hs < 1))  # σ_i / ‖H‖_F, largest first
+    rows = _rows(rrd, ENTITY_HANKEL_SIGMA, "Scalars:scalars")
+    assert [w for w, _ in rows] == output.windows.index.tolist()
+    np.testing.assert_array_equal(np.array([v for _, v in rows]), hs)
+    reader = rc.RrdReader(rrd)
+    (blueprint,) = reader.blueprints()
+    table = reader.stream(store=blueprint).collect().reader(index="blueprint").to_arrow_table().to_pydict()
+    views = {v[0] for k, col in table.items() if k.endswith("ViewBlueprint:space_origin") for v in col if v}
+    names = {v[0] for k, col in table.items() if k.endswith("ViewBlueprint:display_name") for v in col if v}
+    assert f"/{ENTITY_HANKEL_SIGMA}" in views and "Hankel singular values" in names

@@ -229,15 +229,18 @@ def _make_sinks(args: argparse.Namespace, signature: Any, monitor: Any, recordin
             from svfdi_stream.io.output import OutputRecording
 
             sinks.append(OutputRecording(args.output, channels=recording.channels, rank=monitor.rank,
+                         hankel_rank=monitor.hankel_rank,
                                          parameters=monitor.parameters,
                                          metadata=output_metadata(signature, monitor, recording)))
         fox = foxglove_sink.sink_from_args(args, channels=recording.channels, rank=monitor.rank,
+                                           hankel_rank=monitor.hankel_rank,
                                            parameters=monitor.parameters)
         if fox is not None:
             sinks.append(fox)
             print(f"svfdi monitor: Foxglove WebSocket server at {fox.url} (Foxglove: Open connection → "
                   "Foxglove WebSocket)", file=sys.stderr, flush=True)
         rr = rerun_sink_from_args(args, channels=recording.channels, rank=monitor.rank,
+                                  hankel_rank=monitor.hankel_rank,
                                   parameters=monitor.parameters, live=True,
                                   feature_label=feature_label(monitor.config))
         if rr is not None:

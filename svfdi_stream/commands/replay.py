@@ -72,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
 
     def rerun_sink(monitor: Any, recording: Any) -> Any:
         return sink_from_args(args, channels=recording.channels, rank=monitor.rank,
+                              hankel_rank=monitor.hankel_rank,
                               parameters=monitor.parameters, live=args.realtime,
                               feature_label=feature_label(monitor.config))
 

@@ -15,7 +15,10 @@ The choices (symbols as in :mod:`svfdi_stream.detect.features`):
   holds at least 16 windows' worth (the statistics are fitted on half of it and calibrated on the other);
   K = window - 2L + 1 (subspace) or window - L + 1 (sv), at least pL (and pL is kept ≤ 1/12 of the
   decimated nominal samples, so a few hundred samples still give enough windows).
-- hop: a sixth of the window (overlapping windows, accounted for in the calibration).
+- hop: one second of data (``DEFAULT_HOP_S``; at least one decimated sample): a window ends every
+  second, so alarms come as soon as the evidence does and the trends move smoothly; the overlap of
+  windows is accounted for in the calibration. The windows cost O(L² p²) each (sliding lag products,
+  :mod:`svfdi_stream.engine.lag_products`), not O(K), which is what makes the short hop affordable.
 - rank r: for the subspace, the largest gap among the leading canonical correlations of the nominal
   CVA-weighted Hankel; for the singular values, 2 per spectral peak (at most pL).
 """
@@ -32,6 +35,7 @@ from svfdi_stream.errors import ConfigError, DataError
 __all__ = ["Config", "auto_configure"]
 
 FEATURES = ("sv", "subspace")
+DEFAULT_HOP_S = 1.0  # seconds between window ends unless given (impulse trains: one period)
 
 
 @dataclass(frozen=True)
@@ -280,8 +284,8 @@ def auto_configure(segments: list[np.ndarray], *, rate_hz: float, feature: str =
         hop = int(round(period_s * rate_d))
         why.append(f"hop {hop}: one impulse period ({hop / rate_d:.3g} s), windows at the same phase")
     elif hop is None:
-        hop = max(1, span // 6)
-        why.append(f"hop {hop}: a sixth of the window ({hop / rate_d:.3g} s)")
+        hop = max(1, min(span, int(round(DEFAULT_HOP_S * rate_d))))
+        why.append(f"hop {hop}: a window every {hop / rate_d:.3g} s (the default of {DEFAULT_HOP_S:g} s)")
     else:
         why.append(f"hop {hop}: given")
 

@@ -45,11 +45,14 @@ from svfdi_stream.detect.windowing import (
     Decimator,
     Windowed,
     anti_alias_sos,
-    hankel_energy,
-    hankel_weights,
     positive_int,
 )
-from svfdi_stream.engine.lag_products import lag_capacity, lag_history, sliding_correlation_hankels
+from svfdi_stream.engine.lag_products import (
+    lag_capacity,
+    lag_history,
+    projected_tilts,
+    sliding_correlation_hankels,
+)
 from svfdi_stream.engine.window_svd import WindowSVD
 from svfdi_stream.errors import ConfigError, DataError
 
@@ -192,9 +195,9 @@ class SingularValueFeature(Windowed):
         self._engine = WindowSVD(channels=p, rows=self.rows, cols=self.cols, rank=self.rank, hop=hop,
                                  method=method)
         self._pending: deque[np.ndarray] = deque()
-        self._weights = hankel_weights(self.rows, self.cols)  # ‖H‖_F² = Σ_j w_j ‖x_j‖²
         self._hs = np.empty((0, self.rank))
-        super().__init__(channels=p, decimate=decimate, hop=hop,
+        # the base scans each window with the Hankel multiplicities of its samples: self.energy = ‖H‖_F
+        super().__init__(channels=p, decimate=decimate, hop=hop, hankel_rows=self.rows,
                          mean=np.zeros(p) if mean is None else mean, scale=np.ones(p) if scale is None else scale)
 
     def reset(self) -> None:
@@ -218,7 +221,7 @@ class SingularValueFeature(Windowed):
         # this piece's windows' σ_1..σ_r, computed by the engine in _stream
         top = np.array([self._pending.popleft() for _ in lo]).reshape(len(lo), self.rank)
         # Σ σ_i² = ‖H‖_F², from the samples (no full SVD): the energy normalisation, also hankel_sigma
-        self._hs = top / np.maximum(hankel_energy(x, lo, self._weights), 1e-300)[:, None]
+        self._hs = top / np.maximum(self.energy, 1e-300)[:, None]
         if self.normalise == "energy":
             f = self._hs
         elif self.normalise == "sigma1":
@@ -285,22 +288,16 @@ class SubspaceFeature(Windowed):
         return f[0], pv[0], s[0]
 
     def _features(self, H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Tilt, pool vector and angle tangents of correlation Hankels H (n, pL, pL), batched."""
-        r, n = self.rank, H.shape[0]
-        if n == 0:
-            return np.empty((0, self.dims[0])), np.empty((0, self.dims[1])), np.empty((0, r))
-        Z = self._Lf @ (H @ self._Rp)  # (n, r + m, r) = [U0 U0⊥]ᵀ Wf H Wpᵀ V0
-        Y, X = Z[:, :r], Z[:, r:]
-        ok = np.isfinite(Z).all(axis=(1, 2))
-        Y0 = np.where(ok[:, None, None], Y, np.eye(r))
-        X0 = np.where(ok[:, None, None], X, 0.0)
-        sy = np.linalg.svd(Y0, compute_uv=False)
-        eps = self.ref.ridge * sy.mean(axis=1)
-        A = Y0 @ Y0.transpose(0, 2, 1) + (eps * eps)[:, None, None] * np.eye(r)
-        T = np.linalg.solve(A, Y0 @ X0.transpose(0, 2, 1)).transpose(0, 2, 1)  # X Yᵀ (Y Yᵀ + ε² I)⁻¹
-        tan = _angle_tangents(X0, Y0)
-        T[~ok], tan[~ok] = np.nan, np.nan
-        return T.reshape(n, -1), Z.reshape(n, -1), tan
+        """Tilt, pool vector and angle tangents of correlation Hankels H (n, pL, pL), one numba call.
+
+        With Z = [U0 U0⊥]ᵀ Wf H Wpᵀ V0, Y = Z[:r], X = Z[r:]: the tilt X Yᵀ (Y Yᵀ + ε² I)⁻¹ (through the
+        SVD of Y) and the singular values of X Y⁻¹ (:func:`~svfdi_stream.engine.lag_products.projected_tilts`).
+        """
+        r, m, n = self.rank, self.extra, H.shape[0]
+        Z, T, tan = np.empty((n, r + m, r)), np.empty((n, m, r)), np.empty((n, r))
+        if n:
+            projected_tilts(np.ascontiguousarray(H), n, self._Lf, self._Rp, r, float(self.ref.ridge), Z, T, tan)
+        return T.reshape(n, m * r), Z.reshape(n, (r + m) * r), tan
 
     def from_pooled(self, pool_mean: np.ndarray) -> np.ndarray:
         r = self.rank
@@ -310,18 +307,3 @@ class SubspaceFeature(Windowed):
             return np.linalg.solve(Y.T, X.T).T.ravel()  # X Y⁻¹
         except np.linalg.LinAlgError:
             return np.linalg.lstsq(Y.T, X.T, rcond=None)[0].T.ravel()
-
-
-def _angle_tangents(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """Singular values of X Y⁻¹ per window (X (n, m, r), Y (n, r, r)), largest first; inf where Y is singular."""
-    n, r = Y.shape[0], Y.shape[1]
-    out = np.zeros((n, r))
-    try:
-        T = np.linalg.solve(Y.transpose(0, 2, 1), X.transpose(0, 2, 1)).transpose(0, 2, 1)
-    except np.linalg.LinAlgError:  # some window singular: one at a time
-        for i in range(n):
-            out[i] = _angle_tangents(X[i:i + 1], Y[i:i + 1])[0] if n > 1 else np.inf
-        return out
-    s = np.linalg.svd(T, compute_uv=False)
-    out[:, :s.shape[1]] = s
-    return out

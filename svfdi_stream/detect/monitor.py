@@ -131,6 +131,11 @@ class Monitor:
         return self._window
 
     @property
+    def hankel_rank(self) -> int:
+        """Values per window of ``WindowBatch.hankel_sigma`` (the data Hankel's normalised σ_1..σ_r)."""
+        return int(self._feature.hankel_rank)
+
+    @property
     def nan_windows(self) -> int:
         """Windows that held a NaN or inf sample (NaN statistics, skipped by the tests)."""
         return self._nan_windows

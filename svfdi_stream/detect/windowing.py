@@ -25,10 +25,9 @@ history + ``CHUNK``) always still holds every window a piece ends.
 from __future__ import annotations
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 from scipy import signal
 
-from svfdi_stream.engine.lag_products import sos_decimate
+from svfdi_stream.engine.lag_products import sos_decimate, window_energy
 from svfdi_stream.engine.ring import RingBuffer
 from svfdi_stream.engine.window_svd import WindowSVD
 from svfdi_stream.errors import ConfigError, DataError
@@ -116,8 +115,6 @@ class HankelSigma:
     def reset(self) -> None:
         self.engine.reset()
 
-    def normalise(self, top: np.ndarray, x: np.ndarray, lo: np.ndarray) -> np.ndarray:
-        return top / np.maximum(hankel_energy(x, lo, self.weights), 1e-300)[:, None]
 
 
 def hankel_weights(rows: int, cols: int) -> np.ndarray:
@@ -129,10 +126,15 @@ def hankel_weights(rows: int, cols: int) -> np.ndarray:
 
 def hankel_energy(x: np.ndarray, lo: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """‖H‖_F = sqrt(Σ_j w_j ‖x_j‖²) of the windows x[lo_i : lo_i + len(weights)] (NaN where one is bad)."""
-    if len(lo) == 0:
-        return np.empty(0)
-    e = np.einsum("ij,ij->i", x, x)
-    return np.sqrt(sliding_window_view(e, len(weights))[lo] @ weights)
+    return window_scan(x, lo, weights)[0]
+
+
+def window_scan(x: np.ndarray, lo: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(energy, bad) of the windows x[lo_i : lo_i + len(weights)] (:func:`window_energy`)."""
+    energy, bad = np.empty(len(lo)), np.empty(len(lo), np.bool_)
+    if len(lo):
+        window_energy(x, np.ascontiguousarray(lo, np.int64), weights, energy, bad)
+    return energy, bad
 
 
 class Windowed:
@@ -163,6 +165,15 @@ class Windowed:
         if hankel_rows is not None and hankel_rank is not None and self.span - hankel_rows + 1 >= 1:
             self._hsig = HankelSigma(channels=self.channels, rows=hankel_rows, span=self.span,
                                      rank=hankel_rank, hop=self.hop)
+        # multiplicities of the window's samples in its data Hankel: the scan of each piece's windows gives
+        # their energy ‖H‖_F (``energy``, for hankel_sigma) and which hold a NaN or inf sample
+        if self._hsig is not None:
+            self._weights = self._hsig.weights
+        elif hankel_rows:
+            self._weights = hankel_weights(hankel_rows, self.span - hankel_rows + 1)
+        else:
+            self._weights = np.ones(self.span)
+        self.energy = np.empty(0)
         self.end_index = np.empty(0, np.int64)
         self.end_ns = np.empty(0, np.int64)
         self.bad = np.empty(0, bool)
@@ -216,11 +227,10 @@ class Windowed:
             x = self.ring.view()
             xo = total - x.shape[0]  # count of x[0]
             lo = e - W - xo
+            self.energy, bad = window_scan(x, lo, self._weights)
             f, pv, s = self._windows(x, lo, count, n_new)
             hs = self._hankel_sigma(piece, x, lo)
             if len(e):
-                badc = np.concatenate([[0], np.cumsum(~np.isfinite(x).all(axis=1))])
-                bad = badc[lo + W] - badc[lo] > 0
                 if bad.any():
                     f, pv, s = f.copy(), pv.copy(), s.copy()
                     f[bad], pv[bad], s[bad] = np.nan, np.nan, np.nan
@@ -273,7 +283,7 @@ class Windowed:
         """``hankel_sigma`` of the windows a piece ends (None when the feature has none)."""
         if self._hsig is None:
             return None
-        return self._hsig.normalise(self._hsig.engine.update(piece), x, lo)
+        return self._hsig.engine.update(piece) / np.maximum(self.energy, 1e-300)[:, None]
 
     def from_pooled(self, pool_mean: np.ndarray) -> np.ndarray:
         raise NotImplementedError

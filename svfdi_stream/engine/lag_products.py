@@ -36,7 +36,7 @@ from numba import njit
 
 from svfdi_stream.config import JIT
 
-__all__ = ["lag_capacity", "lag_history", "sliding_correlation_hankels", "sos_decimate"]
+__all__ = ["lag_capacity", "lag_history", "projected_tilts", "sliding_correlation_hankels", "sos_decimate", "window_energy"]
 
 
 def lag_capacity(rows: int, cols: int) -> int:
@@ -164,3 +164,75 @@ def sos_decimate(y, sos, zi, zi_unit, q, seen, state, out):
                 state[1] = 0
             k += 1
     return k
+
+
+@njit(**JIT)
+def projected_tilts(H, n, Lf, Rp, r, ridge, Z, T, tan):
+    """Per window w < n: Z = Lf H_w Rp ((r + m) × r), Y = Z[:r], X = Z[r:], and with Y = U S Vᵀ
+
+        T_w   = X Yᵀ (Y Yᵀ + ε² I)⁻¹ = X V diag(s / (s² + ε²)) Uᵀ,   ε = ridge · mean(s)
+        tan_w = singular values of X Y⁻¹ = those of X V diag(1 / s)   (inf when Y is singular)
+
+    H : (≥ n, n_H, n_H); Lf : (r + m, n_H); Rp : (n_H, r); outputs Z (≥ n, r + m, r), T (≥ n, m, r),
+    tan (≥ n, r). A window with a non-finite entry of Z gets NaN in T and tan.
+    """
+    rm = Lf.shape[0]
+    m = rm - r
+    for w in range(n):
+        Zw = Lf @ (H[w] @ Rp)
+        Z[w] = Zw
+        ok = True
+        for i in range(rm):
+            for j in range(r):
+                v = Zw[i, j]
+                if not (v - v == 0.0):
+                    ok = False
+        if not ok:
+            T[w] = np.nan
+            tan[w] = np.nan
+            continue
+        Y = np.ascontiguousarray(Zw[:r])
+        X = np.ascontiguousarray(Zw[r:])
+        U, s, Vt = np.linalg.svd(Y)
+        eps = ridge * s.mean()
+        XV = X @ Vt.T  # (m, r)
+        G = np.empty((m, r))
+        singular = s[r - 1] <= 0.0
+        for j in range(r):
+            d = s[j] / (s[j] * s[j] + eps * eps)
+            for i in range(m):
+                G[i, j] = XV[i, j] * d
+        T[w] = G @ U.T
+        if singular or m == 0:
+            for j in range(r):
+                tan[w, j] = np.inf if singular else 0.0
+            continue
+        for j in range(r):
+            for i in range(m):
+                G[i, j] = XV[i, j] / s[j]
+        sv = np.linalg.svd(G)[1]
+        for j in range(r):
+            tan[w, j] = sv[j] if j < sv.shape[0] else 0.0
+
+
+@njit(**JIT)
+def window_energy(x, lo, weights, energy, bad):
+    """Per window i (rows lo[i] .. lo[i] + len(weights) - 1 of x): energy[i] = sqrt(Σ_j w_j ‖x_j‖²) (the
+    Frobenius norm of the window's block Hankel when w_j is sample j's multiplicity in it) and bad[i]
+    whether a sample is NaN or inf (energy NaN then)."""
+    span = weights.shape[0]
+    p = x.shape[1]
+    for i in range(lo.shape[0]):
+        acc = 0.0
+        b = False
+        for j in range(span):
+            row = lo[i] + j
+            e = 0.0
+            for a in range(p):
+                v = x[row, a]
+                if not (v - v == 0.0):
+                    b = True
+                e += v * v
+            acc += weights[j] * e
+        bad[i] = b
+        energy[i] = np.nan if b else np.sqrt(acc)

@@ -2,9 +2,12 @@
 
 Topics (all protobuf, zstd chunks):
 
-- ``/svfdi/windows`` ``svfdi.Window``: per window its time, index, σ_1..σ_r, statistic, threshold, alarm
-  state and isolation scores (channel metadata ``parameters`` names the score columns, ``channels`` the
-  plant outputs); plottable in Foxglove as ``/svfdi/windows.sigma[0]``, ``.statistic``, ...
+- ``/svfdi/windows`` ``svfdi.Window``: per window its time, index, the feature trend ``sigma`` (σ_1..σ_r
+  or tan θ), statistic, threshold, alarm state, isolation scores and ``hankel_sigma``, the data Hankel's
+  normalised σ_1..σ_r (whatever the feature; channel metadata ``parameters`` names the score columns,
+  ``channels`` the plant outputs, ``hankel_rank`` the number of Hankel σ); plottable in Foxglove as
+  ``/svfdi/windows.sigma[0]``, ``.hankel_sigma[0]``, ``.statistic``, ... Windows that held a NaN or inf
+  sample have NaN values; the ``svfdi.status`` record counts them (``nan_windows``).
 - ``/svfdi/alarms`` ``svfdi.Alarm``: raised / cleared, with the isolation ranking;
 - ``/svfdi/log`` ``foxglove.Log``: the same alarms as text for Foxglove's Log panel (WARNING when raised,
   INFO when cleared) and the input's gaps and warnings (name ``svfdi.input``);
@@ -103,6 +106,7 @@ class OutputRecording:
     path : the output file (overwritten)
     channels : names of the plant outputs monitored
     rank : r, the number of σ values per window
+    hankel_rank : the number of ``hankel_sigma`` values per window (0: none)
     parameters : names of the isolation score columns
     metadata : configuration to record (signature hash, Hankel configuration, ...)
 
@@ -120,6 +124,7 @@ class OutputRecording:
         rank: int,
         parameters: Sequence[str] = (),
         metadata: dict[str, Any] | None = None,
+        hankel_rank: int = 0,
     ) -> None:
         from foxglove.messages import Log, LogLevel, Timestamp
         from mcap.writer import CompressionType, Writer
@@ -131,6 +136,7 @@ class OutputRecording:
         self.path = os.fspath(path)
         self.channels = tuple(channels)
         self.rank = int(rank)
+        self.hankel_rank = int(hankel_rank)
         self.parameters = tuple(parameters)
         self._Log, self._LogLevel, self._Timestamp = Log, LogLevel, Timestamp
         self._Window = message_class(WINDOW)
@@ -151,7 +157,7 @@ class OutputRecording:
             meta[str(k)] = v if isinstance(v, str) else json.dumps(v, default=str)
         w.add_metadata("svfdi", meta)
         ch_meta = {"channels": json.dumps(list(self.channels)), "parameters": json.dumps(list(self.parameters)),
-                   "rank": str(self.rank)}
+                   "rank": str(self.rank), "hankel_rank": str(self.hankel_rank)}
         sid = w.register_schema(WINDOW, "protobuf", schema_data(WINDOW))
         self._ch_windows = w.register_channel(WINDOWS_TOPIC, "protobuf", sid, ch_meta)
         sid = w.register_schema(ALARM, "protobuf", schema_data(ALARM))
@@ -163,6 +169,7 @@ class OutputRecording:
         self._ch_events = w.register_channel(EVENTS_TOPIC, "protobuf", sid)
         self.samples = 0
         self.windows = 0
+        self.nan_windows = 0
         self.alarms = 0
 
     # Sink protocol ---------------------------------------------------------------------------------
@@ -184,12 +191,18 @@ class OutputRecording:
         thr = np.asarray(batch.threshold, np.float64).tolist()
         alarm = np.asarray(batch.alarm, bool).tolist()
         scores = None if batch.scores is None or batch.scores.size == 0 else np.asarray(batch.scores).tolist()
+        hs = batch.hankel_sigma
+        if hs is not None and hs.shape[1:] != (self.hankel_rank,):
+            raise ConfigError(f"windows have {hs.shape[1:]} hankel_sigma values, the output has {self.hankel_rank}")
+        hs = None if hs is None or self.hankel_rank == 0 else np.asarray(hs, np.float64).tolist()
+        self.nan_windows += int(np.count_nonzero(~np.isfinite(np.asarray(batch.statistic, np.float64))))
         Window = self._Window
         add = self._writer.add_message
         cid = self._ch_windows
         for i in range(n):
             msg = Window(t_ns=t[i], index=index[i], sigma=sigma[i], statistic=stat[i], threshold=thr[i],
-                         alarm=alarm[i], scores=scores[i] if scores is not None else ())
+                         alarm=alarm[i], scores=scores[i] if scores is not None else (),
+                         hankel_sigma=hs[i] if hs is not None else ())
             msg.timestamp.seconds, msg.timestamp.nanos = timestamp(t[i])
             lt = _log_time(t[i])
             add(channel_id=cid, log_time=lt, publish_time=lt, data=msg.SerializeToString(), sequence=index[i])
@@ -236,7 +249,8 @@ class OutputRecording:
             return
         self._finalizer.detach()
         self._finish({"status": status, "detail": detail, "samples": str(self.samples),
-                      "windows": str(self.windows), "alarm_events": str(self.alarms)})
+                      "windows": str(self.windows), "nan_windows": str(self.nan_windows),
+                      "alarm_events": str(self.alarms)})
 
     @property
     def closed(self) -> bool:
@@ -281,12 +295,14 @@ def read_output(path: str | os.PathLike) -> Output:
 
     path = os.fspath(path)
     Window, Alarm, Event = message_class(WINDOW), message_class(ALARM), message_class(STREAM_EVENT)
-    rows: dict[str, list] = {k: [] for k in ("t_ns", "index", "sigma", "statistic", "threshold", "alarm", "scores")}
+    rows: dict[str, list] = {k: [] for k in ("t_ns", "index", "sigma", "statistic", "threshold", "alarm", "scores",
+                                             "hankel_sigma")}
     alarms: list[AlarmEvent] = []
     events: list[StreamEvent] = []
     log: list[dict[str, Any]] = []
     parameters: tuple[str, ...] = ()
     rank = 0
+    hankel_rank = 0
     log_class = None
     try:
         with open(path, "rb") as f:
@@ -296,6 +312,7 @@ def read_output(path: str | os.PathLike) -> Output:
                 if channel.topic == WINDOWS_TOPIC:
                     parameters = tuple(json.loads(channel.metadata.get("parameters", "[]")))
                     rank = int(channel.metadata.get("rank", "0"))
+                    hankel_rank = int(channel.metadata.get("hankel_rank", "0"))
                     m = Window.FromString(message.data)
                     rows["t_ns"].append(m.t_ns)
                     rows["index"].append(m.index)
@@ -304,6 +321,7 @@ def read_output(path: str | os.PathLike) -> Output:
                     rows["threshold"].append(m.threshold)
                     rows["alarm"].append(m.alarm)
                     rows["scores"].append(list(m.scores))
+                    rows["hankel_sigma"].append(list(m.hankel_sigma))
                 elif channel.topic == ALARMS_TOPIC:
                     m = Alarm.FromString(message.data)
                     alarms.append(AlarmEvent(
@@ -342,5 +360,7 @@ def read_output(path: str | os.PathLike) -> Output:
         scores=np.array([r if len(r) == q else [np.nan] * q for r in rows["scores"]], np.float64).reshape(n, q)
         if q else None,
         parameters=parameters,
+        hankel_sigma=np.array([r if len(r) == hankel_rank else [np.nan] * hankel_rank for r in rows["hankel_sigma"]],
+                              np.float64).reshape(n, hankel_rank) if hankel_rank else None,
     )
     return Output(windows, alarms, events, log, metadata)

@@ -81,6 +81,7 @@ def outputs_file() -> descriptor_pb2.FileDescriptorProto:
             ("threshold", 6, _F.TYPE_DOUBLE, False),
             ("alarm", 7, _F.TYPE_BOOL, False),
             ("scores", 8, _F.TYPE_DOUBLE, True),
+            ("hankel_sigma", 9, _F.TYPE_DOUBLE, True),
         ],
     )
     _message(

@@ -5,8 +5,9 @@ Foxglove layout works on the live connection and on the output file):
 
 =================  ============  ===============================================================
 ``/svfdi/windows``  JSON          per window: ``t_ns``, ``index``, ``sigma`` (r values), ``statistic``,
-                                  ``threshold``, ``alarm``, ``scores`` (one per parameter); a JSON schema
-                                  lets the Plot panel offer ``/svfdi/windows.sigma[0]``, ``.statistic`` ...
+                                  ``threshold``, ``alarm``, ``scores`` (one per parameter),
+                                  ``hankel_sigma`` (the data Hankel's normalised σ); a JSON schema lets
+                                  the Plot panel offer ``/svfdi/windows.hankel_sigma[0]``, ``.statistic`` ...
 ``/svfdi/log``      foxglove.Log  alarms (WARNING raised, INFO cleared, with the isolation ranking) and the
                                   input's gaps and warnings (name ``svfdi.input``), for the Log panel
 =================  ============  ===============================================================
@@ -37,7 +38,7 @@ class FoxgloveServerError(SvfdiError, RuntimeError):
     """The WebSocket server cannot be started (address in use, bad host)."""
 
 
-def window_schema(rank: int, parameters: Sequence[str]) -> dict[str, Any]:
+def window_schema(rank: int, parameters: Sequence[str], hankel_rank: int = 0) -> dict[str, Any]:
     """The JSON schema of ``/svfdi/windows`` messages."""
     number = {"type": ["number", "null"]}
     return {
@@ -53,6 +54,8 @@ def window_schema(rank: int, parameters: Sequence[str]) -> dict[str, Any]:
             "alarm": {"type": "boolean", "description": "alarm state after this window"},
             "scores": {"type": "array", "items": number, "description": "isolation score per parameter: "
                        + ", ".join(parameters)},
+            "hankel_sigma": {"type": "array", "items": number, "minItems": hankel_rank, "maxItems": hankel_rank,
+                             "description": "the data Hankel's largest singular values over its energy ||H||_F"},
         },
     }
 
@@ -86,6 +89,7 @@ class FoxgloveSink:
     channels : names of the plant outputs (sent as channel metadata)
     rank : r, the number of σ values per window
     parameters : names of the isolation score columns
+    hankel_rank : values per window of ``hankel_sigma`` (0: an empty list)
     host, port : where the WebSocket server listens (port 0: any free port; see :attr:`port`)
     name : the server name shown by Foxglove
 
@@ -105,6 +109,7 @@ class FoxgloveSink:
         host: str = DEFAULT_HOST,
         port: int = DEFAULT_PORT,
         name: str = "svfdi monitor",
+        hankel_rank: int = 0,
     ) -> None:
         import json
 
@@ -118,6 +123,7 @@ class FoxgloveSink:
             raise ConfigError(f"port must be in 0..65535, not {port}", field="--port")
         self.channels = tuple(channels)
         self.rank = int(rank)
+        self.hankel_rank = max(0, int(hankel_rank))
         self.parameters = tuple(parameters)
         self.host = host
         self._Log, self._LogLevel, self._Timestamp = Log, LogLevel, Timestamp
@@ -129,8 +135,9 @@ class FoxgloveSink:
             raise FoxgloveServerError(f"cannot start the Foxglove server on {host}:{port}: {reason}",
                                       field="--port") from None
         meta = {"channels": json.dumps(list(self.channels)), "parameters": json.dumps(list(self.parameters)),
-                "rank": str(self.rank)}
-        self._windows = foxglove.Channel(WINDOWS_TOPIC, schema=window_schema(self.rank, self.parameters),
+                "rank": str(self.rank), "hankel_rank": str(self.hankel_rank)}
+        self._windows = foxglove.Channel(WINDOWS_TOPIC,
+                                         schema=window_schema(self.rank, self.parameters, self.hankel_rank),
                                          message_encoding="json", context=self._context, metadata=meta)
         self._log = LogChannel(LOG_TOPIC, context=self._context)
         self.port = int(self._server.port)
@@ -164,10 +171,12 @@ class FoxgloveSink:
         thr = batch.threshold.tolist()
         alarm = batch.alarm.tolist()
         scores = batch.scores.tolist() if batch.scores is not None else None
+        hs = batch.hankel_sigma.tolist() if self.hankel_rank and batch.hankel_sigma is not None else None
         for i in range(len(t)):
             msg = {"t_ns": int(t[i]), "index": int(index[i]), "sigma": [_num(v) for v in sigma[i]],
                    "statistic": _num(stat[i]), "threshold": _num(thr[i]), "alarm": bool(alarm[i]),
-                   "scores": [_num(v) for v in scores[i]] if scores is not None else []}
+                   "scores": [_num(v) for v in scores[i]] if scores is not None else [],
+                   "hankel_sigma": [_num(v) for v in hs[i]] if hs is not None else []}
             self._windows.log(msg, log_time=max(int(t[i]), 0))
         self.windows += len(t)
 
@@ -220,9 +229,11 @@ def add_foxglove_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def sink_from_args(
-    args: argparse.Namespace, *, channels: Sequence[str], rank: int, parameters: Sequence[str] = ()
+    args: argparse.Namespace, *, channels: Sequence[str], rank: int, parameters: Sequence[str] = (),
+    hankel_rank: int = 0,
 ) -> FoxgloveSink | None:
     """The :class:`FoxgloveSink` the options ask for, or None without ``--foxglove-server``."""
     if not getattr(args, "foxglove_server", False):
         return None
-    return FoxgloveSink(channels=channels, rank=rank, parameters=parameters, host=args.host, port=args.port)
+    return FoxgloveSink(channels=channels, rank=rank, parameters=parameters, host=args.host, port=args.port,
+                        hankel_rank=hankel_rank)

@@ -3,7 +3,10 @@
 What goes where (entity paths are part of what users and tests rely on):
 
 ========================  =================================================================
-``sigma``                 σ_1..σ_r per window, one entity, series named by static SeriesLines
+``sigma``                 the feature trend per window (σ_1..σ_r, or tan θ of the subspace
+                          feature), one entity, series named by static SeriesLines
+``hankel/sigma``          the data Hankel's r largest singular values over ‖H‖_F per window
+                          (``WindowBatch.hankel_sigma``, on every run whatever the feature)
 ``detection/statistic``   the detection statistic per window
 ``detection/threshold``   the alarm threshold in force per window
 ``detection/alarm``       alarm state per window (1 raised, 0 not)
@@ -61,6 +64,7 @@ DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 DEFAULT_RAW_RATE_HZ = 10.0
 
 ENTITY_SIGMA = "sigma"
+ENTITY_HANKEL_SIGMA = "hankel/sigma"
 ENTITY_STATISTIC = "detection/statistic"
 ENTITY_THRESHOLD = "detection/threshold"
 ENTITY_ALARM = "detection/alarm"
@@ -150,6 +154,8 @@ class RerunSink:
         Names of the p raw channels, in column order of ``on_samples``' ``y``.
     rank : int
         r, the number of tracked features per window (columns of ``WindowBatch.sigma``).
+    hankel_rank : int
+        Columns of ``WindowBatch.hankel_sigma`` (0: no "Hankel singular values" panel).
     parameters : sequence of str
         Names of the q isolation hypotheses (columns of ``WindowBatch.scores``).
     feature_label : str
@@ -194,6 +200,7 @@ class RerunSink:
         rank: int,
         parameters: Sequence[str] = (),
         feature_label: str = "σ",
+        hankel_rank: int = 0,
         live: bool = False,
         application_id: str = "svfdi-stream",
         recording_name: str | None = None,
@@ -215,6 +222,7 @@ class RerunSink:
         self.mode: Mode = mode
         self.channels = tuple(str(c) for c in channels)
         self.rank = int(rank)
+        self.hankel_rank = max(0, int(hankel_rank))
         self.parameters = tuple(str(p) for p in parameters)
         self.feature_label = feature_label
         self.live = bool(live)
@@ -334,6 +342,9 @@ class RerunSink:
             plot("/detection", "Detection statistic, threshold and alarm"),
         ]
         shares = [3.0, 2.0]
+        if self.hankel_rank:  # beside the feature trend, on every run
+            left.insert(1, plot(f"/{ENTITY_HANKEL_SIGMA}", "Hankel singular values"))
+            shares = [2.5, 2.5, 2.0]
         if self._bucket_ns:
             left.append(plot(f"/{ENTITY_RAW}", "Raw channels (display rate)"))
             shares.append(2.0)
@@ -355,6 +366,9 @@ class RerunSink:
         rr = self._rr
         names = [f"{self.feature_label}_{i + 1}" for i in range(self.rank)]
         self.rec.log(ENTITY_SIGMA, rr.SeriesLines(names=names, widths=[1.5] * self.rank), static=True)
+        if self.hankel_rank:
+            self.rec.log(ENTITY_HANKEL_SIGMA, rr.SeriesLines(names=[f"σ_{i + 1}/‖H‖" for i in range(self.hankel_rank)],
+                                                             widths=[1.5] * self.hankel_rank), static=True)
         self.rec.log(ENTITY_STATISTIC, rr.SeriesLines(names=["statistic"], colors=[[31, 119, 180]], widths=[1.5]),
                      static=True)
         self.rec.log(ENTITY_THRESHOLD, rr.SeriesLines(names=["threshold"], colors=[[214, 39, 40]], widths=[2.0]),
@@ -423,6 +437,9 @@ class RerunSink:
         if sigma.shape != (n, self.rank):
             raise DataError(f"sigma of shape {sigma.shape} does not match {n} windows × rank {self.rank}",
                             field="sigma")
+        if self.hankel_rank and (batch.hankel_sigma is None or np.shape(batch.hankel_sigma) != (n, self.hankel_rank)):
+            raise DataError(f"hankel_sigma of shape {np.shape(batch.hankel_sigma)} does not match {n} windows × "
+                            f"{self.hankel_rank}", field="hankel_sigma")
         if batch.scores is not None and np.shape(batch.scores) != (n, len(self.parameters)):
             raise DataError(f"scores of shape {np.shape(batch.scores)} do not match {n} windows × "
                             f"{len(self.parameters)} parameters", field="scores")
@@ -519,6 +536,8 @@ class RerunSink:
             (ENTITY_THRESHOLD, cat([np.asarray(b.threshold, np.float64) for b in batches])),
             (ENTITY_ALARM, cat([np.asarray(b.alarm, np.float64) for b in batches])),
         )
+        if self.hankel_rank:
+            series += ((ENTITY_HANKEL_SIGMA, cat([np.asarray(b.hankel_sigma, np.float64) for b in batches])),)
         for path, values in series:
             self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values), strict=True)
         with_scores = [b for b in batches if b.scores is not None]
@@ -559,6 +578,9 @@ class RerunSink:
             self.rec.set_time(TIMELINE_TIME, timestamp=np.datetime64(int(batch.t_ns[k]), "ns"))
             self.rec.set_time(TIMELINE_WINDOW, sequence=int(batch.index[k]))
             self.rec.log(ENTITY_SIGMA, rr.Scalars(np.asarray(batch.sigma[k], np.float64)), strict=True)
+            if self.hankel_rank:
+                self.rec.log(ENTITY_HANKEL_SIGMA, rr.Scalars(np.asarray(batch.hankel_sigma[k], np.float64)),
+                             strict=True)
             self.rec.log(ENTITY_STATISTIC, rr.Scalars(float(batch.statistic[k])), strict=True)
             self.rec.log(ENTITY_THRESHOLD, rr.Scalars(float(batch.threshold[k])), strict=True)
             self.rec.log(ENTITY_ALARM, rr.Scalars(float(bool(batch.alarm[k]))), strict=True)
@@ -623,11 +645,12 @@ def sink_from_args(
     live: bool = False,
     feature_label: str = "σ",
     recording_name: str | None = None,
+    hankel_rank: int = 0,
 ) -> RerunSink | None:
     """The :class:`RerunSink` the parsed options ask for, or None when no ``--rerun-*`` option was given."""
     raw_rate_hz = getattr(args, "rerun_raw_hz", None)
     common = dict(channels=channels, rank=rank, parameters=parameters, live=live, feature_label=feature_label,
-                  recording_name=recording_name,
+                  recording_name=recording_name, hankel_rank=hankel_rank,
                   raw_rate_hz=DEFAULT_RAW_RATE_HZ if raw_rate_hz is None else raw_rate_hz)
     if getattr(args, "rerun_save", None):
         return RerunSink(mode="save", target=args.rerun_save, **common)
