@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
 
     monitor = Monitor(signature)
     sink: RerunSink = sink_from_args(args, channels=run.channels, rank=monitor.rank,
-                                     parameters=monitor.parameters, live=True,
+                                     hankel_rank=monitor.hankel_rank, parameters=monitor.parameters, live=True,
                                      feature_label=feature_label(monitor.config),
                                      recording_name=f"chain4 live ({args.fault})")
     step = max(1, int(round(BLOCK_S * run.rate_hz)))

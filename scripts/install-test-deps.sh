@@ -10,8 +10,14 @@
 # SVFDI_CHROMIUM at a Chrome or Chromium build. A working browser found first is used as it is.
 #
 # This script never fails the test command: when no browser can be had it prints why, writes the reason
-# to $STATUS_FILE (below) and exits 0; the browser tests then skip with that reason. It is quick when
-# everything is in place (no apt call at all).
+# to $STATUS_FILE (below) and exits 0; the browser tests then skip with that reason. The first word of
+# that file says whether this machine could not have a browser ("unavailable": no apt-get, no root, no
+# package) or could and did not get one ("failed"); with SVFDI_REQUIRE_BROWSER=1 (set by .ci/run) the
+# browser tests fail instead of skipping unless the machine cannot have one. It is quick when everything
+# is in place (no apt call at all).
+#
+# Under `set -o pipefail` never pipe into `grep -q`: grep exits at the first match, the writer gets
+# SIGPIPE and the pipeline fails although the text was there. Outputs are captured, then matched.
 set -uo pipefail
 
 STATUS_FILE="${XDG_CACHE_HOME:-$HOME/.cache}/svfdi-stream/browser-unavailable.txt"
@@ -24,8 +30,17 @@ say() { echo "install-test-deps: $*" >&2; }
 works() {
     [[ -n $1 && -x $1 ]] || return 1
     case "$(readlink -f "$1")" in /snap/*) return 1 ;; esac
-    timeout 60 "$1" --headless=new --no-sandbox --disable-gpu --no-first-run --user-data-dir="$(mktemp -d)" \
-        --dump-dom 'data:text/html,<p>ok</p>' 2>/dev/null | grep -q '<p>ok</p>'
+    local dom
+    dom=$(timeout 60 "$1" --headless=new --no-sandbox --disable-gpu --no-first-run --user-data-dir="$(mktemp -d)" \
+        --dump-dom 'data:text/html,<p>ok</p>' 2>/dev/null)
+    [[ $dom == *'<p>ok</p>'* ]]
+}
+
+# Whether apt knows an installable chromium (a version as its candidate, not "(none)").
+apt_has_chromium() {
+    local policy
+    policy=$(apt-cache policy chromium 2>/dev/null)
+    [[ $policy =~ Candidate:\ [0-9] ]]
 }
 
 find_browser() {
@@ -40,6 +55,7 @@ find_browser() {
 install_apt() {
     if ! command -v apt-get >/dev/null 2>&1; then
         REASON="no apt-get on this machine; install Chromium and set SVFDI_CHROMIUM to its path"
+        KIND=unavailable
         return 1
     fi
     local sudo=()
@@ -48,18 +64,20 @@ install_apt() {
             sudo=(sudo -n)
         else
             REASON="installing Chromium needs root or password-less sudo (run this script as root once)"
+            KIND=unavailable
             return 1
         fi
     fi
     export DEBIAN_FRONTEND=noninteractive
     local has_candidate=1
-    apt-cache policy chromium 2>/dev/null | grep -q "Candidate: [0-9]" || has_candidate=0
+    apt_has_chromium || has_candidate=0
     if [[ $has_candidate -eq 0 ]]; then
         say "apt-get update (the package lists do not know chromium yet)"
         timeout 600 "${sudo[@]}" apt-get update -q >/dev/null || say "apt-get update failed"
-        if ! apt-cache policy chromium 2>/dev/null | grep -q "Candidate: [0-9]"; then
+        if ! apt_has_chromium; then
             REASON="apt has no 'chromium' package here (Ubuntu ships it only as a snap, which does not run \
 headless in containers); install Chrome or Chromium and set SVFDI_CHROMIUM to its path"
+            KIND=unavailable
             return 1
         fi
         has_candidate=2  # lists are fresh
@@ -78,6 +96,7 @@ headless in containers); install Chrome or Chromium and set SVFDI_CHROMIUM to it
 
 mkdir -p "$(dirname "$STATUS_FILE")" 2>/dev/null
 REASON=""
+KIND=failed  # the machine could have a browser unless install_apt finds it cannot
 if browser=$(find_browser); then
     say "headless browser already works: $browser"
     rm -f "$STATUS_FILE"
@@ -87,7 +106,7 @@ elif install_apt && browser=$(find_browser); then
 else
     [[ -n $REASON ]] || REASON="Chromium was installed but does not start headless (try: chromium --headless=new --no-sandbox --dump-dom about:blank)"
     say "NO BROWSER: $REASON. The Rerun web-viewer tests will skip."
-    echo "$REASON" >"$STATUS_FILE" 2>/dev/null || true
+    echo "$KIND: $REASON" >"$STATUS_FILE" 2>/dev/null || true
 fi
 
 # Rerun's CLI prints an analytics notice on its first run and can wait there: switch analytics off.

@@ -93,12 +93,28 @@ def find_chromium() -> str | None:
     return None
 
 
+def browser_missing(require: bool, status: str | None) -> str | None:
+    """What to do without a browser: None to skip, else the failure message.
+
+    ``status`` is what scripts/install-test-deps.sh recorded (None: it did not run or found a browser).
+    With ``require`` (``SVFDI_REQUIRE_BROWSER=1``, set by .ci/run) the skip is a failure unless the
+    script found that this machine cannot have one (status "unavailable: ...").
+    """
+    if not require or (status is not None and status.startswith("unavailable:")):
+        return None
+    return ("SVFDI_REQUIRE_BROWSER=1 but no headless Chromium although this machine could have one: "
+            + (status or "scripts/install-test-deps.sh did not run or did not record why"))
+
+
 @pytest.fixture(scope="module")
 def chromium() -> str:
     path = find_chromium()
     if path is None:
-        why = (STATUS_FILE.read_text().strip() if STATUS_FILE.is_file()
-               else "run scripts/install-test-deps.sh to install it")
+        status = STATUS_FILE.read_text().strip() if STATUS_FILE.is_file() else None
+        failure = browser_missing(os.environ.get("SVFDI_REQUIRE_BROWSER") == "1", status)
+        if failure:
+            pytest.fail(failure)
+        why = status or "run scripts/install-test-deps.sh to install it"
         pytest.skip(f"no headless Chromium (chromium, chromium-browser, google-chrome or $SVFDI_CHROMIUM): {why}")
     return path
 
@@ -128,7 +144,8 @@ def served_viewer(rerun_config, chromium):
 
     def serve(monitor, recording):
         served.append(RerunSink(mode="serve", channels=recording.channels, rank=monitor.rank,
-                                parameters=monitor.parameters, feature_label=feature_label(monitor.config),
+                                hankel_rank=monitor.hankel_rank, parameters=monitor.parameters,
+                                feature_label=feature_label(monitor.config),
                                 recording_name=K2_DROP.stem, grpc_port=0, web_port=0))
         return _Held(served[0])
 
@@ -285,3 +302,15 @@ def test_web_viewer_draws_the_recording(served_viewer, browser):
     assert canvas is not None and canvas[0] >= VIEWPORT[0] // 2 and canvas[1] >= VIEWPORT[1] // 2, canvas
     assert stats["std"] > 10, f"the page looks blank: {stats}"
     assert _drew_plots(stats), f"the viewer did not draw the statistic and threshold series: {stats}"
+
+
+@pytest.mark.parametrize(("require", "status", "fails"), [
+    (False, None, False),
+    (False, "failed: apt-get install chromium failed", False),
+    (True, "unavailable: no apt-get on this machine", False),
+    (True, "failed: Chromium was installed but does not start headless", True),
+    (True, None, True),  # the script did not run, or a browser it found is gone
+])
+def test_required_browser_turns_the_skip_into_a_failure(require, status, fails):
+    """.ci/run sets SVFDI_REQUIRE_BROWSER=1: a machine that could have had a browser must not skip."""
+    assert (browser_missing(require, status) is not None) == fails

@@ -1,7 +1,10 @@
 """Detection and isolation: from windows of samples to alarms that name a parameter.
 
-- ``features``: per-window features (the paper's normalised singular values; the subspace tilt of a
-  CVA-weighted correlation Hankel) over the engine.
+- ``windowing``: the one streaming path under every feature: numba decimator → ``RingBuffer`` → a
+  window every ``hop`` decimated samples, each with ``hankel_sigma`` (the data Hankel's normalised σ from
+  ``WindowSVD``); NaN/inf make NaN windows, not errors.
+- ``features``: per-window features (the paper's normalised singular values from ``WindowSVD``; the
+  subspace tilt of a CVA-weighted correlation Hankel from the engine's sliding lag products).
 - ``autoconfig``: the Hankel configuration chosen from nominal data, with its reason.
 - ``signature``: the learned nominal signature (statistics, calibrated thresholds, fault directions) and
   its versioned JSON file.
