@@ -12,7 +12,8 @@ k2 half-way) in blocks of 1 s (100 samples, as a live source delivers them). Mea
 ``time.process_time`` (CPU of this process; BLAS single-threaded):
 
 - ``monitor``: the whole ``Monitor.update`` (windowing, feature, Hankel σ, tests, isolation);
-- ``feature``: the signature's feature extractor alone over the same blocks.
+- ``feature``: the signature's feature extractor alone over the same blocks (decimation, ring, windows,
+  the feature and ``hankel_sigma``); where the tree has ``hankel_sigma``, also the extractor without it.
 
 Each code tree (``--before`` an older checkout, and this one) runs in its own subprocess with that tree
 first on ``PYTHONPATH``, learning its own signature (so each uses its own default hop); the trees
@@ -65,6 +66,15 @@ def worker(nominal_s: float, duration_s: float, block: int) -> dict:
     for s in starts:
         n_feat += feat.update(y[s:s + block]).shape[0]
     cpu_feature = time.process_time() - c0
+    # the same without the data Hankel's σ (hankel_sigma, WindowSVD on every window), where the tree has it
+    cpu_bare = None
+    bare = Monitor(sig)._feature
+    if getattr(bare, "_hsig", None) is not None:
+        bare._hsig = None
+        c0 = time.process_time()
+        for s in starts:
+            bare.update(y[s:s + block])
+        cpu_bare = time.process_time() - c0
     hours = duration_s / 3600.0
     cfg = sig.config
     return {"config": {"feature": cfg.feature, "decimate": cfg.decimate, "rows": cfg.rows, "cols": cfg.cols,
@@ -72,7 +82,8 @@ def worker(nominal_s: float, duration_s: float, block: int) -> dict:
             "windows": windows, "windows_per_hour": windows / hours,
             "monitor_us_per_window": cpu_monitor / max(windows, 1) * 1e6,
             "feature_us_per_window": cpu_feature / max(n_feat, 1) * 1e6,
-            "monitor_cpu_s_per_hour": cpu_monitor / hours, "feature_cpu_s_per_hour": cpu_feature / hours}
+            "monitor_cpu_s_per_hour": cpu_monitor / hours, "feature_cpu_s_per_hour": cpu_feature / hours,
+            "feature_without_hankel_sigma_cpu_s_per_hour": None if cpu_bare is None else cpu_bare / hours}
 
 
 def run_tree(tree: Path, args) -> dict:
@@ -117,6 +128,9 @@ def main(argv: list[str] | None = None) -> int:
         rs = runs[label]
         result["trees"][label] = {"config": rs[0]["config"], **{k: statistics.median(r[k] for r in rs) for k in keys},
                                   "runs": rs}
+        bare = [r.get("feature_without_hankel_sigma_cpu_s_per_hour") for r in rs]
+        if all(b is not None for b in bare):
+            result["trees"][label]["feature_without_hankel_sigma_cpu_s_per_hour"] = statistics.median(bare)
     lines = ["# Monitor CPU per window and per hour of data (chain4, 4 channels, 100 Hz, default configuration)",
              "", f"`python benchmarks/window_cost.py --before OLD_CHECKOUT` — {args.rounds} alternating rounds, "
              f"median; {args.nominal:g} s nominal, {args.duration:g} s monitored in blocks of {args.block} samples; "
@@ -136,6 +150,12 @@ def main(argv: list[str] | None = None) -> int:
         fratio = a["feature_cpu_s_per_hour"] / b["feature_cpu_s_per_hour"]
         result["cpu_per_hour_ratio"] = {"monitor": ratio, "feature": fratio}
         lines += ["", f"CPU per hour of data, after / before: monitor {ratio:.2f}x, feature {fratio:.2f}x."]
+        if "feature_without_hankel_sigma_cpu_s_per_hour" in a:
+            bare = a["feature_without_hankel_sigma_cpu_s_per_hour"]
+            lines += [f"Of the feature's {a['feature_cpu_s_per_hour']:.3f} CPU s/h after, the data Hankel's σ "
+                      f"(hankel_sigma: WindowSVD on every window) takes {a['feature_cpu_s_per_hour'] - bare:.3f}; "
+                      f"without it the feature costs {bare:.3f} CPU s/h ({bare / b['feature_cpu_s_per_hour']:.2f}x "
+                      "before)."]
     text = "\n".join(lines) + "\n"
     print(text)
     if not args.quick:

@@ -190,3 +190,26 @@ def test_large_blocks_are_cut_to_the_ring(stream):
     whole = _run(lambda: _subspace(ref), y, [])
     small = _run(lambda: _subspace(ref), y, list(range(100, len(y), 100)))
     np.testing.assert_allclose(small["feat"], whole["feat"], rtol=1e-9, atol=1e-12)
+
+
+def test_projected_tilts_equal_the_plain_formulas():
+    """The numba tilt (through the SVD of Y) against the textbook X Yᵀ (Y Yᵀ + ε² I)⁻¹ and svd(X Y⁻¹)."""
+    from svfdi_stream.engine.lag_products import projected_tilts
+
+    rng = np.random.default_rng(11)
+    n, nH, r, m, ridge = 6, 12, 3, 4, 0.3
+    H = rng.standard_normal((n, nH, nH))
+    Lf, Rp = rng.standard_normal((r + m, nH)), rng.standard_normal((nH, r))
+    H[4, 0, 0] = np.nan
+    Z, T, tan = np.empty((n, r + m, r)), np.empty((n, m, r)), np.empty((n, r))
+    projected_tilts(H, n, Lf, Rp, r, ridge, Z, T, tan)
+    for w in range(n):
+        Zw = Lf @ H[w] @ Rp
+        if w == 4:
+            assert np.isnan(T[w]).all() and np.isnan(tan[w]).all()
+            continue
+        Y, X = Zw[:r], Zw[r:]
+        eps = ridge * np.linalg.svd(Y, compute_uv=False).mean()
+        np.testing.assert_allclose(Z[w], Zw, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(T[w], X @ Y.T @ np.linalg.inv(Y @ Y.T + eps**2 * np.eye(r)), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(tan[w], np.linalg.svd(X @ np.linalg.inv(Y), compute_uv=False), rtol=1e-10)
