@@ -8,21 +8,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
+from test_features import _ar2  # a lightly damped, mixed 2nd-order process
 
 from svfdi_stream.detect.features import SingularValueFeature, SubspaceFeature, fit_subspace_reference
 from svfdi_stream.detect.windowing import CHUNK, Decimator, anti_alias_sos
 from svfdi_stream.engine.hankel import block_hankel
 from svfdi_stream.engine.lag_products import lag_capacity, sliding_correlation_hankels
-
-
-def _ar2(n: int, p: int, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    e = rng.standard_normal((n, p))
-    y = np.zeros((n, p))
-    a1, a2 = 2 * 0.95 * np.cos(0.4), -0.95**2
-    for k in range(2, n):
-        y[k] = a1 * y[k - 1] + a2 * y[k - 2] + e[k]
-    return y @ rng.standard_normal((p, p))
 
 
 def naive_correlation_hankel(x: np.ndarray, L: int) -> np.ndarray:
