@@ -8,6 +8,12 @@ window, rank, hop) is chosen from the data and printed with the reasons; each op
 Fault directions for isolation come from a model (``--model NAME|FILE``: finite differences on the
 simulated plant) or, model-free, from labelled recordings of known drifts
 (``--fault-recording k3=-5%:rec.mcap``, repeatable; a parameter may have several).
+
+Nominal variation (temperature, load; see :mod:`svfdi_stream.detect.nuisance`): from nominal recordings that
+span the conditions (several files, or one long one), the directions along which the features move slowly
+are learned and rejected (``--nominal-variation off`` to keep every direction); ``--condition T[,..]`` names
+measured condition channels that are read with the outputs but not monitored: the reference becomes a
+smooth function of them.
 """
 
 from __future__ import annotations
@@ -33,9 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--field", metavar="F", help="which field holds the samples (see svfdi replay)")
     parser.add_argument("--channels", metavar="A,B,...", type=parse_channels, dest="names",
                         help="channel names when the recordings have none (see svfdi replay)")
-    parser.add_argument("--feature", choices=("auto", "sv", "subspace"), default="auto",
+    parser.add_argument("--feature", choices=("auto", "sv", "subspace", "process"), default="auto",
                         help="sv: the paper's normalised singular values (impulse data); subspace: principal "
-                             "angles to the nominal subspace (ambient data); auto: chosen from the data")
+                             "angles to the nominal subspace (ambient data); process: level, spread and "
+                             "coupling of the standardised channels (process plants); auto: chosen from the data")
     parser.add_argument("--normalise", choices=("energy", "sigma1", "raw"), default="energy",
                         help="singular-value normalisation of the sv feature (raw: none)")
     parser.add_argument("--decimate", type=int, metavar="Q", help="decimation factor (anti-alias filtered)")
@@ -52,6 +59,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --model: seconds simulated per finite-difference run (default 1800)")
     parser.add_argument("--model-snr-db", type=float, metavar="DB", default=40.0,
                         help="with --model: measurement SNR of the model runs (default 40)")
+    parser.add_argument("--condition", metavar="CH[,CH]", type=parse_channels, default=(),
+                        help="measured condition channels (e.g. T): not monitored, the nominal reference becomes a "
+                             "smooth function of them")
+    parser.add_argument("--nominal-variation", choices=("auto", "off"), default="auto",
+                        help="auto (default): learn the directions of slow nominal variation (what changing "
+                             "conditions move) and test only what they cannot explain; off: test every direction")
     parser.add_argument("--fault-recording", action="append", default=[], metavar="PARAM=DRIFT:REC.mcap",
                         help="labelled recording of a known drift (e.g. k3=-5%%:rec.mcap), repeatable")
     from svfdi_stream.commands.replay import add_max_gap_argument
@@ -192,9 +205,10 @@ def run(args: argparse.Namespace) -> int:
         from svfdi_stream.models.plants import get_plant
 
         model = get_plant(args.model)
-        if tuple(model.channels) != channels:
+        monitored = tuple(c for c in channels if c not in args.condition)
+        if tuple(model.channels) != monitored:
             raise ConfigError(f"the model's outputs {', '.join(model.channels)} differ from the recordings' "
-                              f"channels {', '.join(channels)}", field="--model")
+                              f"monitored channels {', '.join(monitored)}", field="--model")
         params = model.parameters if not args.parameters else tuple(p.strip() for p in args.parameters.split(",")
                                                                      if p.strip())
         model_options = {"parameters": list(params), "duration_s": float(args.model_duration),
@@ -203,6 +217,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--parameters needs --model", field="--parameters")
 
     command = "svfdi learn " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["learn"] else ""
+    import numpy as np
 
     def learn(nominal: list, sources: list) -> Any:
         try:
@@ -210,10 +225,14 @@ def run(args: argparse.Namespace) -> int:
                                    decimate=args.decimate, rows=args.rows, cols=args.cols, rank=args.rank,
                                    hop=args.hop, normalise=args.normalise, false_alarms_per_hour=far, model=model,
                                    model_options=model_options, fault_recordings=fault_recordings,
-                                   sources=sources, command=command)
+                                   sources=sources, command=command, conditions=args.condition,
+                                   nominal_variation=args.nominal_variation == "auto")
         except DataError as err:  # the data as a whole: say what the recordings hold
             raise DataError(f"{err.message}; {timing_text(sources, nominal)}", file=", ".join(args.nominal),
                             field=err.field) from None
+        except np.linalg.LinAlgError as err:  # degenerate data the checks above did not foresee
+            raise DataError(f"the nominal data are degenerate for this configuration ({err})",
+                            file=", ".join(args.nominal)) from None
 
     sig = learn(nominal, sources)
     from svfdi_stream.io.source import max_gap_limit

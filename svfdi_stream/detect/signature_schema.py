@@ -252,7 +252,7 @@ SCHEMA: dict[str, Any] = {
     "version": integer(1, 1_000_000),
     "channels": names(bind="p"),
     "config": {
-        "feature": text("sv", "subspace"),
+        "feature": text("sv", "subspace", "process"),
         "rate_hz": number(positive=True),
         "decimate": integer(bind="decimate"),
         "rows": integer(bind="L"),
@@ -261,7 +261,7 @@ SCHEMA: dict[str, Any] = {
         "hop": integer(),
         "normalise": text(optional=True),
     },
-    "reference": obj({"kind": text("sv", "subspace", optional=True)}),
+    "reference": obj({"kind": text("sv", "subspace", "process", optional=True)}),
     "stats": {
         "mean": array("d"),
         "covariance": array("d", "d", spd=True),
@@ -272,7 +272,8 @@ SCHEMA: dict[str, Any] = {
         "false_alarms_per_hour": number(positive=True),
         "windows_per_hour": number(positive=True, optional=True),
         "tests": obj({"omnibus": _test({"threshold": number(positive=True)}),
-                      "cusum": _test({"threshold": number(positive=True), "k": number(lo=0.0)})},
+                      "cusum": _test({"threshold": number(positive=True), "k": number(lo=0.0),
+                                      "cap": number(positive=True, optional=True)})},
                      each=_test({})),
     },
     "directions": obj({"parameters": names(bind="q"), "J": array("d", "q"), "Jp": array(None, "q"),
@@ -285,7 +286,35 @@ REFERENCES: dict[str, dict[str, Any]] = {
     "subspace": {"mean": array("p"), "scale": array("p", positive=True), "U0": array("pL", "r"),
                  "V0": array("pL", "r"), "U0perp": array("pL", None), "Wf": array("pL", "pL"),
                  "Wp": array("pL", "pL"), "ridge": number(lo=0.0, optional=True)},
+    # the PCA model of the stacked samples (detect/process.py): r components and their eigenvalues
+    "process": {"mean": array("p"), "scale": array("p", positive=True), "components": array("pL", "r"),
+                "eigenvalues": array("r", positive=True), "t2_mean": number(positive=True),
+                "spe_mean": number(positive=True)},
 }
+
+
+#: Nominal variation (:mod:`svfdi_stream.detect.nuisance`), when the signature has it; with condition channels
+#: (nc of them, among the channels and not monitored) also the condition-indexed reference.
+NOMINAL_VARIATION: dict[str, Any] = {"N": array("d", None), "eigenvalues": array(None, optional=True)}
+CONDITIONS: dict[str, Any] = {"conditions": names(bind="nc"), "center": array("nc"),
+                              "spread": array("nc", positive=True), "B": array("d", None), "phi_mean": array(None),
+                              "condition_range": array("nc", 2)}
+
+
+def _nominal_variation(nv: Any, channels: list, ctx: Context) -> int:
+    """Check the nominal-variation block; returns the number of condition channels."""
+    if not isinstance(nv, dict):
+        raise ctx.fail("nominal_variation", f"must be an object, not {type(nv).__name__}")
+    _apply(NOMINAL_VARIATION, nv, "nominal_variation", ctx)
+    if not nv.get("conditions"):
+        return 0
+    _apply(CONDITIONS, nv, "nominal_variation", ctx)
+    cond = nv["conditions"]
+    if not set(cond) <= set(channels) or len(cond) >= len(channels):
+        raise ctx.fail("nominal_variation.conditions", "must name channels of the signature, leaving one to monitor")
+    if len(nv["B"][0]) != 2 * len(cond) or len(nv["phi_mean"]) != 2 * len(cond):
+        raise ctx.fail("nominal_variation.B", f"must have {2 * len(cond)} columns (two per condition channel)")
+    return len(cond)
 
 
 def validate(doc: Any, *, file: str | None = None) -> None:
@@ -295,6 +324,8 @@ def validate(doc: Any, *, file: str | None = None) -> None:
     if not isinstance(doc, dict):
         raise ctx.fail("", "not a signature (not a JSON object)")
     _apply(SCHEMA, doc, "", ctx)
+    if doc.get("nominal_variation") is not None:  # the features see the monitored channels only
+        ctx.dims["p"] -= _nominal_variation(doc["nominal_variation"], doc["channels"], ctx)
     L, K, p = ctx.dims["L"], ctx.dims["K"], ctx.dims["p"]
     ctx.dims["pL"] = p * L
     feature = doc["config"]["feature"]
