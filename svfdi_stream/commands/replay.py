@@ -111,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
 
         def rerun_sink(monitor: Any, recording: Any) -> Any:
             return sink_from_args(opts, channels=recording.channels, rank=monitor.rank,
+                                  hankel_rank=monitor.hankel_rank,
                                   parameters=monitor.parameters, live=args.realtime,
                                   feature_label=feature_label(monitor.config), recording_name=opts.rerun_name)
 

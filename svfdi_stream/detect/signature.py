@@ -39,7 +39,6 @@ from scipy import stats as _st
 from svfdi_stream.detect.autoconfig import Config, auto_configure
 from svfdi_stream.detect import signature_schema
 from svfdi_stream.detect.comparator import Cusum, DirectionalCusum
-from svfdi_stream.errors import ConfigError, DataError, SignatureError
 from svfdi_stream.detect.features import (
     Decimator,
     SingularValueFeature,
@@ -55,6 +54,7 @@ from svfdi_stream.detect.isolation import (
     model_directions,
 )
 from svfdi_stream.detect.nuisance import ConditionWindows, NominalVariation
+from svfdi_stream.errors import ConfigError, DataError, SignatureError
 
 FORMAT = "svfdi-signature"
 VERSION = 1
