@@ -77,6 +77,8 @@ def format_summary(summary: dict[str, Any]) -> str:
              + (f" ({bridged} dropped ones bridged in {summary.get('bridged_intervals', 0)} intervals)" if bridged
                 else "")
              + f", {summary['windows']} windows, {len(summary['alarms'])} alarm(s)"]
+    if summary.get("note"):
+        lines.append(f"  note: {summary['note']}")
     for alarm in summary["alarms"]:
         cleared = "still raised at the end" if alarm["cleared_s"] is None else f"cleared at {alarm['cleared_s']:.1f} s"
         onset = "" if alarm.get("onset_s") is None else f" (onset ~{alarm['onset_s']:.1f} s)"
@@ -85,6 +87,8 @@ def format_summary(summary: dict[str, Any]) -> str:
         ranking = alarm.get("isolation") or []
         for h in ranking[:3]:
             lines.append(f"    {h['parameter']:>6s}  drift {h['drift']:+.1%}  score {h['score']:.3g}")
+        for c in (alarm.get("channels") or [])[:3]:
+            lines.append(f"    {c['channel']:>10s}  shift {c['shift']:+.4g}  score {c['score']:.3g}")
     return "\n".join(lines)
 
 
@@ -107,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
 
         def rerun_sink(monitor: Any, recording: Any) -> Any:
             return sink_from_args(opts, channels=recording.channels, rank=monitor.rank,
+                                  hankel_rank=monitor.hankel_rank,
                                   parameters=monitor.parameters, live=args.realtime,
                                   feature_label=feature_label(monitor.config), recording_name=opts.rerun_name)
 

@@ -31,9 +31,9 @@ from typing import Any
 import numpy as np
 
 from svfdi_stream.detect.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus
-from svfdi_stream.errors import DataError
 from svfdi_stream.detect.isolation import rank_parameters
 from svfdi_stream.detect.nuisance import ConditionWindows
+from svfdi_stream.errors import DataError
 from svfdi_stream.results import AlarmEvent, Hypothesis, WindowBatch
 
 __all__ = ["Monitor", "MonitorUpdate"]
@@ -59,6 +59,8 @@ class _Alarm:
     latest: tuple[Hypothesis, ...]
     cleared_ns: int | None = None
     peak: float = 0.0
+    channels_at_raise: list = field(default_factory=list)
+    channels: list = field(default_factory=list)
     nominal_share: float | None = None
 
 
@@ -105,12 +107,13 @@ class Monitor:
         if c.get("kind") == "directional" and self._glr is not None:
             self._dcusum = DirectionalCusum(scale=np.asarray(c["scale"], float), k=c["k"])
         else:
-            self._cusum = Cusum(source=None, center=c["center"], spread=c["spread"], k=c["k"])
+            self._cusum = Cusum(source=None, center=c["center"], spread=c["spread"], k=c["k"], cap=c.get("cap"))
         self._h_cusum = float(c["threshold"])
         self._reset_hist: deque[int] = deque(maxlen=HISTORY_WINDOWS)  # window end times by running index
         self._state = AlarmState(raise_windows=raise_windows, clear_windows=clear_windows, clear_ratio=clear_ratio)
         self._pooled0 = np.asarray(signature.stats.get("pooled_nominal", np.zeros(mean.shape)), float)
         self._window = 0
+        self._nan_windows = 0
         self._last_share: float | None = None
         self._samples_since_reset = 0
         self._t_hist: deque[int] = deque(maxlen=HISTORY_WINDOWS)
@@ -148,6 +151,16 @@ class Monitor:
     def windows(self) -> int:
         return self._window
 
+    @property
+    def hankel_rank(self) -> int:
+        """Values per window of ``WindowBatch.hankel_sigma`` (the data Hankel's normalised σ_1..σ_r)."""
+        return int(self._feature.hankel_rank)
+
+    @property
+    def nan_windows(self) -> int:
+        """Windows that held a NaN or inf sample (NaN statistics, skipped by the tests)."""
+        return self._nan_windows
+
     # ------------------------------------------------------------------ streaming
     def reset(self) -> None:
         """After a gap in the stream: windows restart from new samples; the alarm state is kept."""
@@ -166,6 +179,7 @@ class Monitor:
         feats = self._feature.update(y[:, self._mon_idx] if self._cond_idx.size else y)
         n = feats.shape[0]
         q = len(self.parameters)
+        hr = self._feature.hankel_rank
         ends = self._feature.end_index - self._samples_since_reset
         offsets = None
         if self._condwin is not None:
@@ -174,20 +188,30 @@ class Monitor:
         if n == 0:
             self.last_ratios = {}
             self._samples_since_reset += y.shape[0]
-            return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters))
+            return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters, hankel_rank=hr))
         t_end = t_ns[ends]
         self._samples_since_reset += y.shape[0]
         pools = self._feature.pool
-        stat_o = self._omnibus.update(feats) / self._h_omni
+        # a window that held a NaN or inf sample is a gap: its statistics are NaN, the tests skip it
+        good = np.isfinite(feats).all(axis=1)
+        self._nan_windows += int(n - good.sum())
+
+        def spread(v: np.ndarray) -> np.ndarray:  # per good window → per window, NaN for the bad ones
+            out = np.full((n, *v.shape[1:]), np.nan)
+            out[good] = v
+            return out
+
+        fg = feats[good]
+        stat_o = spread(self._omnibus.update(fg) / self._h_omni)
         ratio = stat_o.copy()
         scores = np.zeros((n, q)) if q else None
         z = None
         if self._glr is not None:
-            g = self._glr.update(feats)
+            g = spread(self._glr.update(fg))
             ratio = np.maximum(ratio, g / self._h_glr)
             primary = g
             if self._dcusum is not None:
-                z = self._glr.standardised(feats)
+                z = spread(self._glr.standardised(fg))
         else:
             primary = stat_o * self._h_omni
         alarm = np.empty(n, bool)
@@ -197,6 +221,12 @@ class Monitor:
             per_test["glr"] = g / self._h_glr
         index = np.arange(self._window, self._window + n, dtype=np.int64)
         for i in range(n):
+            if not good[i]:
+                per_test["cusum"][i] = np.nan
+                alarm[i] = self._state.active
+                if scores is not None:
+                    scores[i] = scores[i - 1] if i else np.nan
+                continue
             t = int(t_end[i])
             self._reset_hist.append(t)
             if z is not None:
@@ -223,11 +253,13 @@ class Monitor:
                 iso = self._isolate(onset, t)
                 self._open = _Alarm(t, onset, float(ratio[i]), iso, iso, peak=float(ratio[i]),
                                     nominal_share=self._last_share)
+                self._open.channels_at_raise = self._open.channels = self._moved_channels(onset)
                 self._alarms.append(self._open)
                 events.append(AlarmEvent("raised", t, int(index[i]), float(ratio[i]), 1.0, onset, iso))
             elif self._open is not None:
                 self._open.peak = max(self._open.peak, float(ratio[i]))
                 self._open.latest = self._isolate(self._open.onset_ns, t)
+                self._open.channels = self._moved_channels(self._open.onset_ns)
                 self._open.nominal_share = self._last_share
                 if kind == "cleared":
                     self._open.cleared_ns = t
@@ -242,14 +274,11 @@ class Monitor:
         self.last_ratios = per_test
         batch = WindowBatch(t_ns=t_end.astype(np.int64), index=index, sigma=self._feature.sigma.copy(),
                             statistic=ratio, threshold=np.ones(n), alarm=alarm, scores=scores,
-                            parameters=self.parameters)
+                            parameters=self.parameters, hankel_sigma=self._feature.hankel_sigma.copy())
         return MonitorUpdate(batch, events)
 
-    def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[Hypothesis, ...]:
-        """Rank parameters on the pool vectors of the windows since the onset."""
-        self._last_share = None
-        if not self._cum_hist or (self._dirs is None and self._variation is None):
-            return ()
+    def _pool_since(self, onset_ns: int | None) -> tuple[np.ndarray, np.ndarray, int, int, int]:
+        """Mean pool vector of the windows since the onset; window end times, first and last index, count."""
         times = np.fromiter(self._t_hist, np.int64, len(self._t_hist))
         last = len(times) - 1
         if onset_ns is None:
@@ -260,7 +289,22 @@ class Monitor:
             first = int(full[0]) if len(full) else (int(after[0]) if len(after) else last)
         count = last - first + 1
         total = self._cum_hist[last] - (self._cum_hist[first - 1] if first > 0 else 0.0)
-        pooled = self._feature.from_pooled(total / count) - self._pooled0
+        return total / count, times, first, last, count
+
+    def _moved_channels(self, onset_ns: int | None) -> list[dict[str, Any]]:
+        """Features that rank sensors (process plants): the channels that moved most since the onset."""
+        rank = getattr(self._feature, "rank_channels", None)
+        if rank is None or not self._cum_hist:
+            return []
+        return rank(self._pool_since(onset_ns)[0], self.signature.monitored)
+
+    def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[Hypothesis, ...]:
+        """Rank parameters on the pool vectors of the windows since the onset."""
+        self._last_share = None
+        if not self._cum_hist or (self._dirs is None and self._variation is None):
+            return ()
+        pool, times, first, last, count = self._pool_since(onset_ns)
+        pooled = self._feature.from_pooled(pool) - self._pooled0
         if self._variation is not None:
             effect = None
             if self._off_hist:
@@ -298,7 +342,8 @@ class Monitor:
                    "statistic": a.statistic,
                    "isolation_at_raise": [h.to_json() for h in a.at_raise],
                    "isolation": [h.to_json() for h in a.latest],
+                   **({"channels_at_raise": a.channels_at_raise, "channels": a.channels} if a.channels else {}),
                    **({} if a.nominal_share is None else {"nominal_variation": a.nominal_share})}
                   for a in self._alarms]
-        return {"windows": int(self._window), "first_alarm_s": alarms[0]["raised_s"] if alarms else None,
-                "config": self.config, "alarms": alarms}
+        return {"windows": int(self._window), "nan_windows": int(self._nan_windows),
+                "first_alarm_s": alarms[0]["raised_s"] if alarms else None, "config": self.config, "alarms": alarms}

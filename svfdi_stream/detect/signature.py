@@ -39,7 +39,6 @@ from scipy import stats as _st
 from svfdi_stream.detect.autoconfig import Config, auto_configure
 from svfdi_stream.detect import signature_schema
 from svfdi_stream.detect.comparator import Cusum, DirectionalCusum
-from svfdi_stream.errors import ConfigError, DataError, SignatureError
 from svfdi_stream.detect.features import (
     Decimator,
     SingularValueFeature,
@@ -55,10 +54,12 @@ from svfdi_stream.detect.isolation import (
     model_directions,
 )
 from svfdi_stream.detect.nuisance import ConditionWindows, NominalVariation
+from svfdi_stream.errors import ConfigError, DataError, SignatureError
 
 FORMAT = "svfdi-signature"
 VERSION = 1
 DEFAULT_FALSE_ALARMS_PER_HOUR = 1.0 / 24.0
+PROCESS_CUSUM_CAP = 1.0  # the process feature's CUSUM is held at most at its threshold
 CUSUM_K = 2.0  # allowance of the directional CUSUM, in held-out standard deviations of a projection
 
 __all__ = ["Signature", "FORMAT", "VERSION", "calibrate_threshold", "shrunk_covariance"]
@@ -238,6 +239,9 @@ class Signature:
         segs = [s[:, mon] for s in segs]
         fault_recordings = [(a, b, np.asarray(y, float)[:, mon], c) for a, b, y, c in fault_recordings]
         p = len(mon)
+        if all(np.all(seg == seg[:1]) for seg in segs if len(seg)):
+            raise DataError("every channel is constant in the nominal data: nothing varies to learn from",
+                            field="channels")
         if config is None:
             config = auto_configure(segs, rate_hz=rate_hz, feature=feature, decimate=decimate, rows=rows,
                                     cols=cols, rank=rank, hop=hop, normalise=normalise)
@@ -254,6 +258,10 @@ class Signature:
         if cfg.feature == "subspace":
             ref = fit_subspace_reference(dec, rows=cfg.rows, rank=cfg.rank)
             reference = {"kind": "subspace", **ref.to_json()}
+        elif cfg.feature == "process":
+            from svfdi_stream.detect.process import fit_process_reference
+
+            reference = {"kind": "process", **fit_process_reference(dec, rows=cfg.rows, rank=cfg.rank).to_json()}
         else:
             x = np.vstack(dec)
             sc = x.std(axis=0)
@@ -364,6 +372,8 @@ class Signature:
             cinfo.update(share=shares["cusum"], kind="omnibus", source="omnibus", center=center, spread=spread,
                          k=k)
         cinfo["threshold"] = float(max(cinfo["threshold"], 3.0))
+        if cfg.feature == "process":  # process anomalies come and go: the CUSUM must drain soon after one ends
+            cinfo["cap"] = PROCESS_CUSUM_CAP * cinfo["threshold"]
         thresholds["tests"]["cusum"] = cinfo
 
         diagnostics: dict[str, Any] = {}
@@ -468,6 +478,11 @@ class Signature:
 
 
 def _make_feature(cfg: Config, p: int, reference: dict):
+    if cfg.feature == "process":
+        from svfdi_stream.detect.process import ProcessFeature, ProcessReference
+
+        return ProcessFeature(channels=p, rows=cfg.rows, cols=cfg.cols, hop=cfg.hop, decimate=cfg.decimate,
+                              reference=ProcessReference.from_json(reference))
     if cfg.feature == "subspace":
         ref = SubspaceReference.from_json({k: v for k, v in reference.items() if k != "kind"})
         return SubspaceFeature(channels=p, rows=cfg.rows, cols=cfg.cols, hop=cfg.hop, decimate=cfg.decimate,
