@@ -62,6 +62,7 @@ class _Alarm:
     channels_at_raise: list = field(default_factory=list)
     channels: list = field(default_factory=list)
     nominal_share: float | None = None
+    nominal_share_at_raise: float | None = None
 
 
 class Monitor:
@@ -252,7 +253,7 @@ class Monitor:
                 onset = self._reset_t if self._reset_t is not None and self._reset_t < t else None
                 iso = self._isolate(onset, t)
                 self._open = _Alarm(t, onset, float(ratio[i]), iso, iso, peak=float(ratio[i]),
-                                    nominal_share=self._last_share)
+                                    nominal_share=self._last_share, nominal_share_at_raise=self._last_share)
                 self._open.channels_at_raise = self._open.channels = self._moved_channels(onset)
                 self._alarms.append(self._open)
                 events.append(AlarmEvent("raised", t, int(index[i]), float(ratio[i]), 1.0, onset, iso))
@@ -343,7 +344,8 @@ class Monitor:
                    "isolation_at_raise": [h.to_json() for h in a.at_raise],
                    "isolation": [h.to_json() for h in a.latest],
                    **({"channels_at_raise": a.channels_at_raise, "channels": a.channels} if a.channels else {}),
-                   **({} if a.nominal_share is None else {"nominal_variation": a.nominal_share})}
+                   **({} if a.nominal_share is None else {"nominal_variation": a.nominal_share,
+                                                     "nominal_variation_at_raise": a.nominal_share_at_raise})}
                   for a in self._alarms]
         return {"windows": int(self._window), "nan_windows": int(self._nan_windows),
                 "first_alarm_s": alarms[0]["raised_s"] if alarms else None, "config": self.config, "alarms": alarms}
