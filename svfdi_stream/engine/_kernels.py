@@ -374,8 +374,8 @@ def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig):
     fro_g = np.sqrt(max(fro2, 0.0))
     if vec:
         delta = gram_top_vectors(G, m, fro_g, lam, Q) + e_g
-    else:
-        delta = gram_top(G, m, fro_g, Wd, wv, cnt, lam) + e_g
+    else:  # only the r wanted values: bisection costs per value
+        delta = gram_top(G, r, fro_g, Wd, wv, cnt, lam) + e_g
     s1 = np.sqrt(max(lam[0] - delta, 0.0))  # σ_1 is at least this
     if not (s1 > 0.0 and delta < np.inf):
         return False
@@ -384,6 +384,58 @@ def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig):
             return False
         sig[i] = np.sqrt(max(lam[i], 0.0))
     return True
+
+
+# the engine's configuration, one int array (a few array arguments dispatch much faster than many)
+C_P, C_L, C_K, C_R, C_HOP, C_REFRESH, C_MAXIT, C_VEC, C_NR, C_M = range(10)
+N_CFG = 10
+
+
+@njit(**JIT)
+def layout(p, L, m, Nr):
+    """Offsets of ring, hist, nrm, G, Q, Z, A, S, theta, V, Wd in the one float buffer, and its length."""
+    n = p * L
+    sizes = (2 * Nr * p, L * L * p * p, L * L, n * n, n * m, n * m, m * m, m * m, m, m * m, n * n)
+    offs = []
+    o = 0
+    for sz in sizes:
+        offs.append(o)
+        o += sz
+    offs.append(o)
+    return offs
+
+
+@njit(**JIT)
+def views(buf, cfg):
+    """The state arrays as views of ``buf`` (see ``layout``)."""
+    p = cfg[C_P]
+    L = cfg[C_L]
+    m = cfg[C_M]
+    Nr = cfg[C_NR]
+    n = p * L
+    o = layout(p, L, m, Nr)
+    ring = buf[o[0] : o[1]].reshape((2 * Nr, p))
+    hist = buf[o[1] : o[2]].reshape((L, L, p, p))
+    nrm = buf[o[2] : o[3]].reshape((L, L))
+    G = buf[o[3] : o[4]].reshape((n, n))
+    Q = buf[o[4] : o[5]].reshape((n, m))
+    Z = buf[o[5] : o[6]].reshape((n, m))
+    A = buf[o[6] : o[7]].reshape((m, m))
+    S = buf[o[7] : o[8]].reshape((m, m))
+    theta = buf[o[8] : o[9]]
+    V = buf[o[9] : o[10]].reshape((m, m))
+    Wd = buf[o[10] : o[11]].reshape((n, n))
+    return ring, hist, nrm, G, Q, Z, A, S, theta, V, Wd
+
+
+@njit(**JIT)
+def update_packed(y, cfg, ist, fst, buf, out, tol):
+    """``update_kernel`` on the packed state (cfg ints, one float buffer): what ``WindowSVD`` calls."""
+    ring, hist, nrm, G, Q, Z, A, S, theta, V, Wd = views(buf, cfg)
+    return update_kernel(
+        y, ring, cfg[C_NR], cfg[C_P], cfg[C_L], cfg[C_K], cfg[C_R], cfg[C_HOP], cfg[C_REFRESH], tol,
+        cfg[C_MAXIT], cfg[C_VEC] == 1, ist, fst, hist, nrm, G, Q, Z, A, S, theta, V, Wd, out,
+    )  # fmt: skip
 
 
 @njit(**JIT)

@@ -154,19 +154,18 @@ class WindowSVD:
             m = r + g
             n = self._n
             self._Nr = self._N + 1  # one sample more than a window: the column that just left
-            self._ring = np.zeros((2 * self._Nr, p))
             self._ist = np.zeros(kern.N_ISTATE, dtype=np.int64)
             self._fst = np.zeros(kern.N_FSTATE)
-            self._hist = np.zeros((L, L, p, p))
-            self._nrm = np.zeros((L, L))
-            self._G = np.zeros((n, n))
-            self._Q = np.zeros((n, m))
-            self._Z = np.zeros((n, m))
-            self._A = np.zeros((m, m))
-            self._S = np.zeros((m, m))
-            self._theta = np.zeros(m)
-            self._V = np.zeros((m, m))
-            self._Wd = np.zeros((n, n))  # work space of the dense eigen-solve
+            self._cfg = np.zeros(kern.N_CFG, dtype=np.int64)
+            self._cfg[[kern.C_P, kern.C_L, kern.C_K, kern.C_R, kern.C_HOP]] = p, L, K, r, h
+            self._cfg[[kern.C_REFRESH, kern.C_MAXIT, kern.C_VEC, kern.C_NR, kern.C_M]] = (
+                refresh, config.ENGINE_MAX_ITER, int(self.vectors), self._Nr, m
+            )
+            # ring (2 (N+1) × p), lag products (L × L × p × p) and their norms, G and the dense solve's work
+            # space (n × n each), Q, Z (n × m), A, S, V (m × m), θ: O(n² + N p) in one buffer
+            self._buf = np.zeros(kern.layout(p, L, m, self._Nr)[-1])
+            (self._ring, self._hist, self._nrm, self._G, self._Q, self._Z, self._A, self._S, self._theta,
+             self._V, self._Wd) = kern.views(self._buf, self._cfg)  # fmt: skip
         else:
             self._tail = np.zeros((0, p))
             self._counters = {"windows": 0}
@@ -198,9 +197,12 @@ class WindowSVD:
 
     def _count_windows(self, n: int) -> int:
         first_end = self._N - 1
-        lo, hi = self._seen, self._seen + n - 1
+        lo = self._seen
+        hi = lo + n - 1
         if n == 0 or hi < first_end:
             return 0
+        if self.hop == 1:
+            return hi - (lo if lo > first_end else first_end) + 1
         start = max(lo, first_end)
         k0 = -(-(start - first_end) // self.hop)
         e0 = first_end + k0 * self.hop
@@ -243,12 +245,7 @@ class WindowSVD:
         return out
 
     def _update_fast(self, y: np.ndarray, out: np.ndarray) -> int:
-        return self._kern.update_kernel(
-            y, self._ring, self._Nr, self.channels, self.rows, self.cols, self.rank, self.hop,
-            self.refresh, self.tol, config.ENGINE_MAX_ITER, self.vectors,
-            self._ist, self._fst, self._hist, self._nrm, self._G, self._Q, self._Z, self._A, self._S,
-            self._theta, self._V, self._Wd, out,
-        )  # fmt: skip
+        return self._kern.update_packed(y, self._cfg, self._ist, self._fst, self._buf, out, self.tol)
 
     def _update_exact(self, y: np.ndarray, out: np.ndarray) -> int:
         N, L, K, p, r = self._N, self.rows, self.cols, self.channels, self.rank
