@@ -1,10 +1,11 @@
 """Per-window latency suite of the streaming engine; writes ``benchmarks/results/latency.json`` and ``.md``.
 
-The same measurement as ``svfdi bench`` (see :mod:`svfdi_stream.engine.bench`): workloads W1-W3 at hop 1 and 16,
-one process and two independent streams on two processes, against the exact baseline (rebuild + LAPACK)
-and ``scipy.sparse.linalg.svds`` measured in the same run.
+The same measurement as ``svfdi bench`` (see :mod:`svfdi_stream.engine.bench`): workloads W1-W3 at hop 1 and 16
+on the plant-like signal (one process and two independent streams on two processes) and on the hard signals
+(noise cluster at σ_r, rank above the modes, a dead channel; one process), against the exact baseline
+(rebuild + LAPACK), a sliding Gram + eigvalsh and ``scipy.sparse.linalg.svds`` measured in the same run.
 
-Usage: ``python benchmarks/latency.py [--quick] [--workload W1 ...] [--out-dir DIR]``.
+Usage: ``python benchmarks/latency.py [--quick] [--workload W1 ...] [--signal modes ...] [--out-dir DIR]``.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ TARGETS = {"W1": 14.0, "W2": 120.0, "W3": 150.0}  # wanted speedup at hop 1; 2 s
 def markdown(report: dict, command: str) -> str:
     m = report["machine"]
     lines = [
-        "# Streaming engine latency (W1-W3)",
+        "# Streaming engine latency (W1-W3, easy and hard signals)",
         "",
         f"Measured {m['date_utc']} with `{command}`.",
         "",
@@ -33,48 +34,90 @@ def markdown(report: dict, command: str) -> str:
         f"{m.get('parallel_capacity_end')} after; the 2-stream throughput ratio cannot exceed it.",
         "",
         "median/p99: one `update` call completing one window (streaming latency incl. the Python wrapper); "
-        "baseline: rebuild the Hankel + `numpy.linalg.svd(compute_uv=False)`; batch x: baseline over the "
-        "per-window time when fed large blocks; samples/s: large blocks, summed over processes; x1proc: "
-        "2-process throughput over 1-process; CPU speedup: the same ratio from thread CPU times (less "
-        "disturbed by other load); max_rel_err: max |σ̂-σ|/σ_1 against the baseline on the "
-        "checked windows.",
+        "baseline: rebuild the Hankel + `numpy.linalg.svd(compute_uv=False)`; gram: a sliding Gram kept by "
+        "its rank-2 change per sample + `eigvalsh` per window (the faster of numba's and numpy's), and vs "
+        "gram = gram / median (>= 1: the engine is not slower); batch x: baseline over the per-window time "
+        "when fed large blocks; samples/s: large blocks, summed over processes; x1proc: 2-process "
+        "throughput over 1-process; dense: windows the tracker did not certify (the Gram eigen-solve; svd: "
+        "of those, by the SVD of H); max_rel_err: max |σ̂-σ|/σ_1 against the baseline on the checked "
+        "windows; state: the engine's arrays.",
         "",
-        "| workload | hop | proc | median µs | p99 µs | baseline µs | speedup | target | CPU speedup | batch x "
-        "| svds µs | max_rel_err | checked | samples/s | x1proc | steps/win | fallbacks | RSS MB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| signal | workload | hop | proc | median µs | p99 µs | baseline µs | speedup | target | gram µs "
+        "| vs gram | batch x | max_rel_err | checked | samples/s | x1proc | steps/win | dense | svd "
+        "| state kB | RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for d in report["results"]:
-        tgt = f"{TARGETS[d['workload']]:g}x" if d["hop"] == 1 and d["processes"] == 1 else ""
+        easy = d["signal"] == "modes"
+        tgt = f"{TARGETS[d['workload']]:g}x" if easy and d["hop"] == 1 and d["processes"] == 1 else (
+            "" if easy else ">= 3x"
+        )
         ratio = d.get("throughput_ratio")
         lines.append(
-            f"| {d['workload']} | {d['hop']} | {d['processes']} | {d['median_us']:.1f} | {d['p99_us']:.1f} "
-            f"| {d['baseline_median_us']:.0f} | {d['speedup']:.1f} | {tgt} | {d['speedup_cpu']:.1f} "
-            f"| {d['batch_speedup']:.1f} "
-            f"| {d['svds_median_us']:.0f} | {d['max_rel_err']:.1e} | {d['checked']} | {d['samples_per_s']:.0f} "
+            f"| {d['signal']} | {d['workload']} | {d['hop']} | {d['processes']} | {d['median_us']:.1f} "
+            f"| {d['p99_us']:.1f} | {d['baseline_median_us']:.0f} | {d['speedup']:.1f} | {tgt} "
+            f"| {d['gram_median_us']:.1f} | {d['vs_gram']:.2f} | {d['batch_speedup']:.1f} "
+            f"| {d['max_rel_err']:.1e} | {d['checked']} | {d['samples_per_s']:.0f} "
             f"| {'' if ratio is None else f'{ratio:.2f}'} | {d['steps_per_window']:.2f} "
-            f"| {d['fallback_share']:.2%} | {d['peak_rss_mb']:.0f} |"
+            f"| {d['fallback_share']:.1%} | {d['svd_share']:.1%} | {d['state_bytes'] / 1024:.0f} "
+            f"| {d['peak_rss_mb']:.0f} |"
         )
+    lines += ["", *summary(report)]
     return "\n".join(lines) + "\n"
+
+
+def summary(report: dict) -> list[str]:
+    """The two questions of the suite: no cliff on hard signals, and the hop-1 targets."""
+    one = [d for d in report["results"] if d["processes"] == 1]
+    hard = [d for d in one if d["signal"] != "modes"]
+    out = []
+    if hard:
+        worst_gram = min(hard, key=lambda d: d["vs_gram"])
+        worst_base = min(hard, key=lambda d: d["speedup"])
+        out += [
+            "## No cliff (hard signals, 1 process)",
+            "",
+            f"Lowest engine / sliding-Gram ratio: {worst_gram['vs_gram']:.2f} ({worst_gram['signal']} "
+            f"{worst_gram['workload']} hop {worst_gram['hop']}); lowest speedup over the rebuild: "
+            f"{worst_base['speedup']:.1f}x ({worst_base['signal']} {worst_base['workload']} hop "
+            f"{worst_base['hop']}); runs below 1.0 vs gram: "
+            f"{sum(d['vs_gram'] < 1.0 for d in hard)} of {len(hard)}; below 3x over the rebuild: "
+            f"{sum(d['speedup'] < 3.0 for d in hard)} of {len(hard)}.",
+            "",
+        ]
+    easy = [d for d in one if d["signal"] == "modes" and d["hop"] == 1]
+    if easy:
+        out += ["## Hop-1 targets (modes signal, 1 process)", "", "| workload | target | measured |", "|---|---|---|"]
+        for d in easy:
+            out.append(
+                f"| {d['workload']} | {TARGETS[d['workload']]:g}x | {d['speedup']:.1f}x "
+                f"({d['median_us']:.1f} µs vs {d['baseline_median_us']:.0f} µs) |"
+            )
+        out.append("")
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--workload", action="append")
+    ap.add_argument("--signal", action="append")
     ap.add_argument("--out-dir", default=str(Path(__file__).parent / "results"))
     args = ap.parse_args(argv)
     command = (
         "python benchmarks/latency.py"
         + (" --quick" if args.quick else "")
         + "".join(f" --workload {w}" for w in args.workload or [])
+        + "".join(f" --signal {k}" for k in args.signal or [])
     )
-    runs = bench.plan(quick=args.quick, workloads=args.workload)
+    runs = bench.plan(quick=args.quick, workloads=args.workload, signals=args.signal)
     report = bench.run_suite(
         runs,
         quick=args.quick,
         progress=lambda d: print(
-            f"  {d['workload']} hop {d['hop']} x{d['processes']}: {d['median_us']:.1f} us (speedup "
-            f"{d['speedup']:.1f}, err {d['max_rel_err']:.1e})",
+            f"  {d['signal']} {d['workload']} hop {d['hop']} x{d['processes']}: {d['median_us']:.1f} us (speedup "
+            f"{d['speedup']:.1f}, vs gram {d['vs_gram']:.2f}, dense {d['fallback_share']:.0%}, "
+            f"err {d['max_rel_err']:.1e})",
             file=sys.stderr,
             flush=True,
         ),

@@ -357,3 +357,18 @@ def test_dense_gram_eigenvalues_and_their_bound(n):
         U = np.empty((n, k))
         d2 = _dense.gram_top_vectors(G, k, fro, got, U)
         assert np.all(np.abs(got - want) <= d2)
+
+
+def test_memory_is_quadratic_in_the_hankel_rows_and_linear_in_the_window():
+    def nbytes(p, L, K, r):
+        return WindowSVD(channels=p, rows=L, cols=K, rank=r).nbytes
+
+    base = nbytes(3, 10, 100, 6)
+    n2 = (3 * 10) ** 2
+    assert base <= 8 * (6 * n2 + 2 * (10 + 100) * 3) + 4096
+    # K x 10: only the ring grows, by 2 p samples per column
+    assert nbytes(3, 10, 1000, 6) - base == 8 * 2 * 3 * 900
+    eng = WindowSVD(channels=3, rows=10, cols=100, rank=6)
+    before = eng.nbytes
+    eng.update(np.random.default_rng(0).standard_normal((5000, 3)))
+    assert eng.nbytes == before

@@ -58,10 +58,14 @@ I_BACKOFF = 14  # the current length of a dense stretch (doubles while the track
 I_TRACK_RUN = 15  # windows certified by the tracker since it was last (re)started
 I_DENSE = 16  # windows computed by the dense Gram eigen-solve
 I_SVD = 17  # windows computed by the SVD of H (the dense bound did not meet the tolerance)
-N_ISTATE = 18
+I_BLK_WIN = 18  # tracked windows in the current block of COST_BLOCK (their cost against a dense solve)
+I_BLK_STEPS = 19  # improvement steps those windows took
+N_ISTATE = 20
 BACKOFF0 = 8  # first dense stretch; doubled up to BACKOFF_MAX while retries fail within TRACK_OK windows
 BACKOFF_MAX = 1024
 TRACK_OK = 64
+COST_BLOCK = 32  # every this many tracked windows: dense for a while if they averaged more steps than
+# max(2, n / 40) per window (what a dense solve of the n × n Gram costs in steps, measured at n = 30-256)
 # float state
 F_MASS_G = 0  # Σ (‖a‖² + ‖b‖²) since the last exact rebuild: round-off scale of the lag products
 F_MASS_Z = 1  # the same since Z was last recomputed as G Q
@@ -594,6 +598,7 @@ def update_kernel(
         done = False
         have_g = False  # G assembled for this window
         tracking = ist[I_MODE] == 0 and ist[I_HAVE_Q] == 1
+        iters0 = ist[I_ITERS]
         if tracking and lazy:  # Z, A, S were not slid sample by sample: one product G Q instead
             _gram_at(hist, s, p, L, G, ist, t)
             have_g = True
@@ -663,6 +668,17 @@ def update_kernel(
             for i in range(r):
                 sig[i] = np.sqrt(max(theta[i], 0.0))
             ist[I_TRACK_RUN] += 1
+            ist[I_BLK_WIN] += 1
+            ist[I_BLK_STEPS] += ist[I_ITERS] - iters0
+            if ist[I_BLK_WIN] >= COST_BLOCK:
+                if ist[I_BLK_STEPS] > max(2.0, n / 40.0) * ist[I_BLK_WIN]:  # certified, but dearer than dense
+                    b_len = min(max(2 * ist[I_BACKOFF], BACKOFF0), BACKOFF_MAX)
+                    ist[I_BACKOFF] = b_len
+                    ist[I_UNTIL] = b_len
+                    ist[I_MODE] = 1
+                    ist[I_HAVE_Q] = 0
+                ist[I_BLK_WIN] = 0
+                ist[I_BLK_STEPS] = 0
         else:
             # ---- dense: eigenvalues of the maintained G, certified without any gap condition ----
             if tracking:  # the tracker failed on this window: dense for a while, longer if it keeps failing
@@ -700,6 +716,8 @@ def update_kernel(
                 ist[I_MODE] = 0
                 ist[I_HAVE_Q] = 1
                 ist[I_TRACK_RUN] = 0
+                ist[I_BLK_WIN] = 0
+                ist[I_BLK_STEPS] = 0
                 ist[I_STEPPED] = 0
                 _refresh_products(G, Q, Z, A, S)
                 fst[F_MASS_Z] = 0.0

@@ -14,13 +14,24 @@ process and as two independent streams on two processes. Per run:
 - ``speedup`` = baseline_median_us / median_us (``speedup_cpu``: the same from thread CPU time, less
   disturbed by other load on shared cores); ``max_rel_err``: max |σ̂_i - σ_i| / σ_1 over the checked
   windows (``checked``), against that exact baseline; ``peak_rss_mb``: peak resident memory of a
-  measuring process.
+  measuring process;
+- ``gram_median_us``: the plain alternative measured in the same process, a sliding Gram G = H Hᵀ kept by
+  its rank-2 change per sample and ``eigvalsh`` of it per window (the faster of numba's and numpy's
+  ``eigvalsh`` counts), and ``vs_gram`` = gram_median_us / median_us (>= 1: the engine is not slower);
+- ``fallback_share``: windows the tracked subspace did not certify, of them ``dense_share`` from the
+  eigen-solve of the maintained Gram and ``svd_share`` from the SVD of H; ``steps_per_window``: subspace
+  improvement steps per window;
+- ``state_bytes``: the engine's arrays (``state_model``: n² = (pL)² and N p, what they scale with).
+
+Signals (``SIGNALS``): ``modes`` is a plant-like output, r/2 + 1 lightly damped modes (damping ratios
+0.2-0.7 %, the last mode weaker, so σ_{r+1}, σ_{r+2} are signal too) with random mode shapes over the p
+channels, under white-noise forcing, plus white measurement noise at 40 dB SNR; it runs on one and two
+processes. The hard cases run on one process: ``noise_tone`` (white noise and one tone: σ_2 ... in a noise
+cluster), ``rank_gt_modes`` (two tones and 5 % noise: r above the four signal values) and ``dead_channel``
+(channel 0 gone to white noise).
 
 BLAS runs single-threaded (``OPENBLAS_NUM_THREADS=1``): on a few shared cores threaded BLAS is slower at
-these sizes, and two streams on two processes is the multi-core story. The signal is a plant-like output:
-r/2 + 1 lightly damped modes (damping ratios 0.2-0.7 %, the last mode weaker, so σ_{r+1}, σ_{r+2} are signal
-too) with random mode shapes over the p channels, under white-noise forcing, plus white measurement noise at
-40 dB SNR.
+these sizes, and two streams on two processes is the multi-core story.
 """
 
 from __future__ import annotations
@@ -251,13 +262,21 @@ def measure(run: Run, barrier: object | None = None) -> dict:
     G = Hg @ Hg.T
     gram_window(y, L, K, h, G, e0, 1)  # compile / load, then restart from the exact Gram
     G = Hg @ Hg.T
-    gram = np.empty(n_g)
+    gram = np.empty(n_g)  # eigvalsh inside the numba kernel
+    gram_np = np.empty(n_g)  # the kernel's update, then numpy's eigvalsh (whichever is faster counts)
     end = e0
     for j in range(n_g):
         t1 = clock()
-        gram_window(y, L, K, h, G, end, 0)
-        gram[j] = clock() - t1
+        if j % 2 == 0:
+            gram_window(y, L, K, h, G, end, 0)
+            gram[j // 2] = clock() - t1
+        else:
+            gram_window(y, L, K, h, G, end, 1)
+            np.linalg.eigvalsh(G)
+            gram_np[j // 2] = clock() - t1
         end += h
+    gram = gram[: (n_g + 1) // 2]
+    gram_np = gram_np[: max(1, n_g // 2)] if n_g > 1 else gram
     st = eng.state
     return {
         "lat_ns": lat,
@@ -271,7 +290,8 @@ def measure(run: Run, barrier: object | None = None) -> dict:
         "checked": int(idx.size),
         "peak_rss_mb": _peak_rss_mb(),
         "gram_ns": gram,
-        "state_bytes": int(sum(v.nbytes for v in vars(eng).values() if isinstance(v, np.ndarray))),
+        "gram_np_ns": gram_np,
+        "state_bytes": eng.nbytes,
         "dense": st.dense,
         "svd": st.svd,
         "fallbacks": st.fallbacks,
@@ -285,7 +305,9 @@ def _combine(run: Run, parts: list[dict]) -> dict:
     lat = np.concatenate([d["lat_ns"] for d in parts]) / 1e3
     base = np.concatenate([d["base_ns"] for d in parts]) / 1e3
     sv = np.concatenate([d["svds_ns"] for d in parts]) / 1e3
-    gram = np.concatenate([d["gram_ns"] for d in parts]) / 1e3
+    gram = min(  # the faster of the two plain sliding-Gram variants
+        float(np.median(np.concatenate([d[k] for d in parts]))) / 1e3 for k in ("gram_ns", "gram_np_ns")
+    )
     lat_cpu = float(np.median(np.concatenate([d["lat_cpu_ns"] for d in parts]))) / 1e3
     base_cpu = float(np.median(np.concatenate([d["base_cpu_ns"] for d in parts]))) / 1e3
     med = float(np.median(lat))
@@ -309,8 +331,8 @@ def _combine(run: Run, parts: list[dict]) -> dict:
         "steps_per_window": round(sum(d["iterations"] for d in parts) / max(windows, 1), 3),
         "dense_share": round(sum(d["dense"] for d in parts) / max(windows, 1), 4),
         "svd_share": round(sum(d["svd"] for d in parts) / max(windows, 1), 4),
-        "gram_median_us": round(float(np.median(gram)), 2),
-        "vs_gram": round(float(np.median(gram)) / med, 2),
+        "gram_median_us": round(gram, 2),
+        "vs_gram": round(gram / med, 2),
         "state_bytes": max(d["state_bytes"] for d in parts),
         "state_model": {"n2": (p * L) ** 2, "Np": (L + K - 1) * p},
     }  # fmt: skip

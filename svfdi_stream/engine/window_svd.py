@@ -296,6 +296,14 @@ class WindowSVD:
         return _fix_signs(self._Q @ self._V[:, : self.rank])
 
     @property
+    def nbytes(self) -> int:
+        """Bytes held by the engine's arrays: O((pL)² + N p) for the fast path (G, the lag products, the
+        dense solve's work space, the ring of N + 1 samples, the tracked basis), O(N p) for ``exact``."""
+        if self.method == "fast":
+            return int(self._buf.nbytes + self._ist.nbytes + self._fst.nbytes + self._cfg.nbytes)
+        return int(self._tail.nbytes)
+
+    @property
     def state(self) -> EngineState:
         """Counters (read-only snapshot)."""
         if self.method == "fast":
