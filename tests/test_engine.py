@@ -314,7 +314,8 @@ def test_left_vectors_on_the_dense_path():
 
 
 def test_tracker_still_carries_the_easy_signal():
-    # the well separated bench signal stays on the tracked path (counts, not timings)
+    # the well separated bench signal stays on the tracked path (counts, not timings); at this size a dense
+    # solve costs about two steps, so blocks of windows that needed more go dense for a while
     from svfdi_stream.engine.bench import workload_signal
 
     p, L, K, r = 3, 10, 100, 6
@@ -322,7 +323,7 @@ def test_tracker_still_carries_the_easy_signal():
     eng = WindowSVD(channels=p, rows=L, cols=K, rank=r)
     got = eng.update(y)
     assert max_rel_err(got, reference(y, L, K, r)) <= TOL
-    assert eng.state.fallbacks <= 0.02 * eng.state.windows
+    assert eng.state.fallbacks <= 0.1 * eng.state.windows
 
 
 @pytest.mark.parametrize("n", [1, 2, 7, 30, 61])
