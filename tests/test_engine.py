@@ -314,16 +314,21 @@ def test_left_vectors_on_the_dense_path():
 
 
 def test_tracker_still_carries_the_easy_signal():
-    # the well separated bench signal stays on the tracked path (counts, not timings); at this size a dense
-    # solve costs about two steps, so blocks of windows that needed more go dense for a while
+    # the well separated bench signal stays on the tracked path where that is cheaper than a dense solve
+    # (pL = 96: a dense solve costs about 2.4 steps), and goes dense where it is not (pL = 30: about 0.75)
+    # -- counts, not timings; the values are checked on both paths
     from svfdi_stream.engine.bench import workload_signal
 
-    p, L, K, r = 3, 10, 100, 6
-    y = workload_signal(2500, p, r, seed=4)
-    eng = WindowSVD(channels=p, rows=L, cols=K, rank=r)
-    got = eng.update(y)
-    assert max_rel_err(got, reference(y, L, K, r)) <= TOL
-    assert eng.state.fallbacks <= 0.1 * eng.state.windows
+    for (p, L, K, r), tracked in (((3, 32, 128, 8), True), ((3, 10, 100, 6), False)):
+        y = workload_signal(1800, p, r, seed=4)
+        eng = WindowSVD(channels=p, rows=L, cols=K, rank=r)
+        got = eng.update(y)
+        assert max_rel_err(got, reference(y, L, K, r)) <= TOL
+        st = eng.state
+        if tracked:
+            assert st.fallbacks <= 0.05 * st.windows
+        else:
+            assert st.dense >= 0.5 * st.windows
 
 
 @pytest.mark.parametrize("n", [1, 2, 7, 30, 61])

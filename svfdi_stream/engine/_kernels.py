@@ -21,9 +21,16 @@ window the Ritz pairs (θ_i, V) of A give σ_i ≈ √θ_i, and a residual certi
 |σ_i - √θ_i|; when it is too loose the subspace is improved by a block Rayleigh-Ritz step on [Ritz vectors,
 residual directions] (``_expand_step``: one product G W with W of k columns, the only O(n² k) work; k is
 about 2 hop at small hops, since that is the rank of the change; plain orthogonal iteration where the step
-cannot be formed) until it passes, and if it still does not pass the window falls back to the exact SVD of
-H (LAPACK), which also restarts Q. Windows that follow ones that needed a step take one before the first
-check.
+cannot be formed) until it passes or stops getting tighter. Windows that follow ones that needed a step
+take one before the first check.
+
+Dense windows. A window the tracker cannot certify (no gap below σ_r: noise clusters, more rank than
+modes, a dead channel) takes the eigenvalues of G itself (``_dense_window``: Householder + bisection of
+:mod:`svfdi_stream.engine._dense`, certified by Weyl's theorem with no gap condition); only if that bound
+misses the tolerance (σ_i tiny against σ_1) the SVD of H. After a failure the kernel stays dense for
+BACKOFF0 windows, doubled while the tracker fails again soon after its restart (from the eigenvectors of
+a dense window), and it also goes dense when blocks of tracked windows cost more steps than a dense solve
+(``COST_BLOCK``): no window costs much more than a sliding Gram + eigen-solve.
 
 State vectors (int ``ist``, float ``fst``) are indexed by the constants below.
 """
@@ -64,8 +71,9 @@ N_ISTATE = 20
 BACKOFF0 = 8  # first dense stretch; doubled up to BACKOFF_MAX while retries fail within TRACK_OK windows
 BACKOFF_MAX = 1024
 TRACK_OK = 64
-COST_BLOCK = 32  # every this many tracked windows: dense for a while if they averaged more steps than
-# max(2, n / 40) per window (what a dense solve of the n × n Gram costs in steps, measured at n = 30-256)
+COST_BLOCK = 32  # every this many tracked windows: dense for a while if they averaged more steps per window
+# than a dense solve of the n × n Gram costs: about n / 40 steps (measured at n = 30-256), n / 80 from
+# LAZY_HOP on (where a tracked window also pays one product G Q)
 # float state
 F_MASS_G = 0  # Σ (‖a‖² + ‖b‖²) since the last exact rebuild: round-off scale of the lag products
 F_MASS_Z = 1  # the same since Z was last recomputed as G Q
@@ -467,6 +475,7 @@ def update_kernel(
     lam = np.empty(m)
     # large hops: sliding Z, A, S costs ~4 n m flops per sample, more than one BLAS product G Q per window
     lazy = hop >= LAZY_HOP
+    steps_dense = n / 80.0 if lazy else n / 40.0
     Om = np.empty((m, min(m, 2 * hop)))
     sketch2 = 2 * hop + 2 < m  # later steps: the Ritz vectors with the largest residuals
     Om2 = np.empty((m, min(m, 2 * hop + 2)))
@@ -671,7 +680,7 @@ def update_kernel(
             ist[I_BLK_WIN] += 1
             ist[I_BLK_STEPS] += ist[I_ITERS] - iters0
             if ist[I_BLK_WIN] >= COST_BLOCK:
-                if ist[I_BLK_STEPS] > max(2.0, n / 40.0) * ist[I_BLK_WIN]:  # certified, but dearer than dense
+                if ist[I_BLK_STEPS] > steps_dense * ist[I_BLK_WIN]:  # certified, but dearer than dense
                     b_len = min(max(2 * ist[I_BACKOFF], BACKOFF0), BACKOFF_MAX)
                     ist[I_BACKOFF] = b_len
                     ist[I_UNTIL] = b_len

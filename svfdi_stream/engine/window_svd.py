@@ -15,9 +15,32 @@ Methods. ``method="exact"`` rebuilds H and calls LAPACK (``numpy.linalg.svd``) p
 :mod:`svfdi_stream.engine._kernels`): sliding lag products of the Gram G = H Hᵀ, a warm-started subspace
 of r + g directions kept consistent with G at O(pL (r + g)) per sample, Ritz values per window with a
 residual certificate of their error, block Rayleigh-Ritz steps on the Ritz vectors and their residuals when
-the certificate is too loose, an exact rebuild of the lag products every ``refresh`` samples, and the exact
-SVD of the window as a per-window fallback. Every emitted value is certified to |σ̂_i - σ_i| <= ``tol`` · σ_1
-(default 1e-7) or computed exactly.
+the certificate is too loose, and an exact rebuild of the lag products every ``refresh`` samples. Every
+emitted value is certified to |σ̂_i - σ_i| <= ``tol`` · σ_1 (default 1e-7, inside the 1e-6 contract) or
+computed exactly.
+
+Certificates. (1) Tracked windows: with θ the Ritz values of the m = r + g dimensional subspace, R its
+residual G U - U Θ and C the compression of G to the complement (λ_max(C) bounded through trace and
+Frobenius norm), Cauchy interlacing gives θ_i <= λ_i, and λ_i <= θ_i + 2‖R_r‖²/(η + √(η² + 4‖R_r‖²)) when
+there is a gap η = θ_i - max(θ_{r+1}, λ_max(C)) - ‖R_g‖ > 0 (Li & Li), or, with no gap at all (a cluster
+at the rank boundary held by the guard block), λ_i <= max(θ_i, λ_max(C)) + ‖R‖_F by Weyl's theorem on
+G = diag(Θ, C) + [[0, Bᵀ], [B, 0]], ‖B‖ <= ‖R‖_F. (2) Dense windows (:mod:`svfdi_stream.engine._dense`):
+when σ_r sits inside a cluster of noise singular values (noise-dominated data, more rank than modes, a
+dead channel) no subspace bound can pass, because λ_max(C) is itself of the size of λ_r. Those windows
+take the eigenvalues of the maintained n × n Gram instead of the SVD of the n × K matrix H: Householder
+tridiagonalisation (backward stable, ‖E‖ <= c n u ‖G‖_F) and bisection with Sturm counts, so by Weyl each
+λ̂_i is within δ = c n u ‖G‖_F + e_G of λ_i(H Hᵀ) whatever the gaps (e_G: the round-off of the sliding
+sums). The square root is harmless for the absolute contract: |√λ̂ - √λ| <= min(√δ, δ / (√λ̂ + √(λ̂ - δ))),
+so σ_i near σ_1 carry an error of about δ / (2 σ_1), and even σ_i = 0 is within √δ; a Gram error
+δ <= 1e-12 σ_1² meets 1e-6 σ_1 for every i, and here δ is about 1e-13 λ_1 at n = 256. Only windows
+whose tiny σ_i (below a few 1e-6 σ_1) miss the tighter ``tol`` go to the SVD of H.
+
+Paths. The kernel starts from a dense window (its eigenvectors start the tracker). A tracked window whose
+certificate does not pass after the improvement steps, or a block of 32 tracked windows that averaged
+more steps than a dense solve costs (max(2, pL / 40)), switches to dense windows for a stretch of 8
+windows, doubled (up to 1024) while the tracker keeps failing soon after it is restarted. So on any data a
+window costs at most about one dense Gram eigen-solve plus the O((pL)²) per-sample Gram update: what a
+plain sliding Gram + ``eigvalsh`` costs, and on data with a gap far less.
 
 Non-finite input: every window containing a NaN or inf sample is a row of NaN; the engine rebuilds its
 state from the data once the bad samples have left the window, so later windows are exact again.
