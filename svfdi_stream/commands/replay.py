@@ -77,6 +77,8 @@ def format_summary(summary: dict[str, Any]) -> str:
              + (f" ({bridged} dropped ones bridged in {summary.get('bridged_intervals', 0)} intervals)" if bridged
                 else "")
              + f", {summary['windows']} windows, {len(summary['alarms'])} alarm(s)"]
+    if summary.get("note"):
+        lines.append(f"  note: {summary['note']}")
     for alarm in summary["alarms"]:
         cleared = "still raised at the end" if alarm["cleared_s"] is None else f"cleared at {alarm['cleared_s']:.1f} s"
         onset = "" if alarm.get("onset_s") is None else f" (onset ~{alarm['onset_s']:.1f} s)"
@@ -109,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
 
         def rerun_sink(monitor: Any, recording: Any) -> Any:
             return sink_from_args(opts, channels=recording.channels, rank=monitor.rank,
+                                  hankel_rank=monitor.hankel_rank,
                                   parameters=monitor.parameters, live=args.realtime,
                                   feature_label=feature_label(monitor.config), recording_name=opts.rerun_name)
 

@@ -36,7 +36,8 @@ from typing import Any
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from svfdi_stream.detect.features import _positive_int, _Windowed
+from svfdi_stream.detect.windowing import Windowed as _Windowed
+from svfdi_stream.detect.windowing import positive_int as _positive_int
 from svfdi_stream.errors import ConfigError, DataError
 
 __all__ = ["ProcessFeature", "ProcessReference", "fit_process_reference", "offset_ratio"]
@@ -151,7 +152,9 @@ class ProcessFeature(_Windowed):
             raise ConfigError("cols must be at least 2 (a spread needs two samples)", field="cols")
         self.rank = reference.components.shape[1]
         self.span = self.rows + self.cols - 1
-        super().__init__(channels=channels, decimate=decimate, hop=hop, mean=reference.mean, scale=reference.scale)
+        # every window also carries its data Hankel's normalised σ_1..σ_r (hankel_sigma, windowing.py)
+        super().__init__(channels=channels, decimate=decimate, hop=hop, mean=reference.mean, scale=reference.scale,
+                         hankel_rows=self.rows, hankel_rank=self.rank)
 
     @property
     def dims(self) -> tuple[int, int, int]:
