@@ -36,6 +36,7 @@ import contextlib
 import glob
 import logging
 import os
+import time
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -100,8 +101,17 @@ class ReplayWorkerSettings(WorkerPlugin):
     name = "svfdi-replay-worker-settings"
 
     def setup(self, worker: Any) -> None:
+        self._previous = {k: os.environ.get(k) for k in _BLAS_ENV}
         os.environ.update(_BLAS_ENV)
         _heap_for_arrays()
+
+    def teardown(self, worker: Any) -> None:
+        """Put the BLAS variables back (the malloc thresholds stay: glibc cannot say what they were)."""
+        for k, v in getattr(self, "_previous", {}).items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def output_names(paths: Sequence[str | os.PathLike], outdir: str | os.PathLike) -> list[str]:
@@ -183,12 +193,36 @@ def _load_signature(signature: Any) -> Any:
     return signature
 
 
+#: Credentials of the local clusters this process started, by scheduler address: a second client of one
+#: (``replay_many(scheduler=client.scheduler.address)``) must present them too.
+_LOCAL_SECURITY: dict[str, Any] = {}
+
+
+def _security() -> Any:
+    """A per-run TLS identity for a local cluster (``distributed.security.Security.temporary``).
+
+    The scheduler, workers and nannies listen on ``tls://127.0.0.1`` only and require a client certificate
+    signed by this run's throwaway certificate authority, held in memory by this process and its workers:
+    another local user (or a web page) that finds the port cannot submit or run code on the workers.
+    Needs the ``cryptography`` package.
+    """
+    from distributed.security import Security
+
+    try:
+        return Security.temporary()  # require_encryption=True
+    except ImportError as err:  # pragma: no cover - depends on the environment
+        raise ConfigError(f"a local cluster needs the cryptography package for TLS ({err})") from None
+
+
 @contextlib.contextmanager
 def connect(scheduler: str | None = None, workers: int | None = None) -> Iterator[Client]:
     """A client of the cluster at ``scheduler``, or of a new local one that is shut down on exit.
 
     The local cluster has ``workers`` (default 2) worker processes of one thread each, on 127.0.0.1 only,
-    no dashboard, BLAS single-threaded, glibc's malloc left at its defaults.
+    no dashboard, TLS with a per-run certificate (see :func:`_security`), BLAS single-threaded, glibc's
+    malloc left at its defaults. On an existing cluster the worker-settings plugin is registered for the
+    run and removed again at its end (the workers' BLAS variables are put back; see
+    :class:`ReplayWorkerSettings`).
     """
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}", field="--workers")
@@ -197,28 +231,36 @@ def connect(scheduler: str | None = None, workers: int | None = None) -> Iterato
             raise ConfigError("--workers sizes a local cluster; an existing cluster has its own workers",
                               field="--workers")
         try:
-            client = Client(scheduler, timeout="10s", set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as err:
+            client = Client(scheduler, timeout="10s", set_as_default=False, security=_LOCAL_SECURITY.get(scheduler))
+        except (OSError, TimeoutError, ValueError, TypeError) as err:
             raise ConfigError(f"cannot reach the Dask scheduler at {scheduler}: {err}".splitlines()[0],
                               field="--scheduler") from None
         with client:
             client.register_plugin(ReplayWorkerSettings())
-            yield client
+            try:
+                yield client
+            finally:  # a shared cluster is left as it was found
+                with contextlib.suppress(Exception):
+                    client.unregister_worker_plugin(ReplayWorkerSettings.name)
         return
     import dask
 
+    security = _security()
     # no MALLOC_TRIM_THRESHOLD_ in the workers' environment (see _heap_for_arrays)
     with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
                           "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
         cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               protocol="tls", security=security,
                                dashboard_address=None, env=dict(_BLAS_ENV), silence_logs=logging.ERROR,
                                # no dashboard; its bare HTTP endpoint (/health) on any free loopback port
                                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    _LOCAL_SECURITY[cluster.scheduler_address] = security
     try:
-        with Client(cluster, set_as_default=False) as client:
+        with Client(cluster, set_as_default=False, security=security) as client:
             client.register_plugin(ReplayWorkerSettings())
             yield client
     finally:
+        _LOCAL_SECURITY.pop(cluster.scheduler_address, None)
         cluster.close()
 
 
@@ -281,7 +323,9 @@ def replay_many(
     dict
         ``{"recordings": [entry, ...]}`` in input order; an entry is the ``replay --json`` object of that
         recording (with ``output`` when written) or ``{"recording", "error"}``. After Ctrl-C the entries
-        are those that finished, and ``"interrupted": true`` and ``"unfinished": [paths]`` are added.
+        are those that finished, and ``"interrupted": true`` and ``"unfinished": [paths]`` are added, and
+        ``"finished_unreported": [{"recording", "output"}]`` for tasks that wrote their (complete) output
+        after the interrupt but whose summary was not received.
     """
     paths = [os.fspath(p) for p in paths]
     if not paths:
@@ -299,6 +343,7 @@ def replay_many(
                                             if isinstance(signature_path, str | os.PathLike) else None},
                           force=force)
     entries: list[dict[str, Any] | None] = [None] * len(paths)
+    started_ns = time.time_ns()
     interrupted = False
     if scheduler is None and workers is None:  # a replay keeps one core busy
         workers = max(1, min(os.cpu_count() or 1, len(paths)))
@@ -337,8 +382,21 @@ def replay_many(
     report: dict[str, Any] = {"recordings": [e for e in entries if e is not None]}
     if interrupted:
         report["interrupted"] = True
-        report["unfinished"] = [p for i, p in enumerate(paths) if entries[i] is None]
+        # a task can finish (its output renamed into place) after the interrupt stopped the gathering:
+        # such files are complete and listed as such, not counted as unfinished
+        done = [i for i, e in enumerate(entries) if e is None and outputs[i] is not None
+                and _written_since(outputs[i], started_ns)]
+        report["unfinished"] = [p for i, p in enumerate(paths) if entries[i] is None and i not in done]
+        if done:
+            report["finished_unreported"] = [{"recording": paths[i], "output": outputs[i]} for i in done]
     return report
+
+
+def _written_since(path: str, t_ns: int) -> bool:
+    try:
+        return os.stat(path).st_mtime_ns >= t_ns
+    except OSError:
+        return False
 
 
 def failed(report: dict[str, Any]) -> list[dict[str, Any]]:

@@ -329,3 +329,21 @@ def test_file_that_kills_every_worker_is_reported_not_retried_forever(own_client
         {"recording": paths[0], "error": f"{paths[0]}: a worker died each time it replayed this recording"}]
     # tried once and again on each allowed worker death, then given up on (not a count of seconds)
     assert len(_markers(tmp_path / "m", "rec0.mcap")) == fleet.ALLOWED_FAILURES + 1
+
+
+def test_interrupt_reports_outputs_finished_after_it(threads, tmp_path):
+    """A task that completes (its output in place) after Ctrl-C stopped the gathering is not called unfinished."""
+    paths = _specs(tmp_path / "recs", [0.0, 1.0])
+
+    def on_result(entry):
+        time.sleep(3.0)  # meanwhile rec1 finishes and renames its output; its result is never gathered
+        raise KeyboardInterrupt
+
+    report = fleet.replay_many(paths, {"sig": 1}, scheduler=threads, outdir=tmp_path / "out", replay=fake_replay,
+                               on_result=on_result)
+    assert report["interrupted"] is True
+    assert [e["recording"] for e in report["recordings"]] == paths[:1]
+    assert report["unfinished"] == []
+    assert report["finished_unreported"] == [{"recording": paths[1],
+                                              "output": str(tmp_path / "out" / "rec1.replay.mcap")}]
+    assert (tmp_path / "out" / "rec1.replay.mcap").read_text() == "finished"

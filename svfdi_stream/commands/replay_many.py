@@ -56,6 +56,9 @@ def format_table(report: dict[str, Any]) -> str:
     tail = f"{len(entries)} recording(s) replayed, {n_failed} with errors"
     if report.get("interrupted"):
         tail += f"; interrupted, {len(report['unfinished'])} not finished"
+        if report.get("finished_unreported"):
+            tail += (f", {len(report['finished_unreported'])} finished without their summary: "
+                     + ", ".join(e["output"] for e in report["finished_unreported"]))
     lines.append(tail)
     return "\n".join(lines)
 

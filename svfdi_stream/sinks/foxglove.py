@@ -88,6 +88,8 @@ class FoxgloveSink:
     parameters : names of the isolation score columns
     host, port : where the WebSocket server listens (port 0: any free port; see :attr:`port`)
     name : the server name shown by Foxglove
+    allow_origins : browser origins let in (``--allow-origin``; e.g. ``https://app.foxglove.dev``, ``*`` for
+        all); by default only clients that send no ``Origin`` (not web pages), see :mod:`.origin_gate`
 
     Examples
     --------
@@ -105,6 +107,7 @@ class FoxgloveSink:
         host: str = DEFAULT_HOST,
         port: int = DEFAULT_PORT,
         name: str = "svfdi monitor",
+        allow_origins: Sequence[str] = (),
     ) -> None:
         import json
 
@@ -122,10 +125,21 @@ class FoxgloveSink:
         self.host = host
         self._Log, self._LogLevel, self._Timestamp = Log, LogLevel, Timestamp
         self._context = foxglove.Context()  # our own: channels of other code in the process stay out
+        from svfdi_stream.sinks.origin_gate import OriginGate, self_signed
+
+        # the SDK server checks no Origin: it listens on loopback behind TLS, the gate where asked
+        cert, key = self_signed()
         try:
-            self._server = foxglove.start_server(name=name, host=host, port=int(port), context=self._context)
+            self._server = foxglove.start_server(name=name, host="127.0.0.1", port=0, context=self._context,
+                                                 tls_cert=cert, tls_key=key)
         except RuntimeError as exc:
-            reason = str(exc).split(": ", 1)[-1] if "bind" in str(exc).lower() else str(exc)
+            raise FoxgloveServerError(f"cannot start the Foxglove server: {exc}", field="--port") from None
+        try:
+            self._gate = OriginGate(host, int(port), inner_port=int(self._server.port), cert=cert,
+                                    allowed=allow_origins)
+        except (OSError, ValueError) as exc:
+            self._server.stop()
+            reason = getattr(exc, "strerror", None) or str(exc)
             raise FoxgloveServerError(f"cannot start the Foxglove server on {host}:{port}: {reason}",
                                       field="--port") from None
         meta = {"channels": json.dumps(list(self.channels)), "parameters": json.dumps(list(self.parameters)),
@@ -133,7 +147,7 @@ class FoxgloveSink:
         self._windows = foxglove.Channel(WINDOWS_TOPIC, schema=window_schema(self.rank, self.parameters),
                                          message_encoding="json", context=self._context, metadata=meta)
         self._log = LogChannel(LOG_TOPIC, context=self._context)
-        self.port = int(self._server.port)
+        self.port = self._gate.port
         self.windows = 0
         self.log_messages = 0
         self._closed = False
@@ -195,6 +209,7 @@ class FoxgloveSink:
             self._windows.close()
             self._log.close()
         finally:
+            self._gate.close()
             self._server.stop()
 
     def __enter__(self) -> FoxgloveSink:
@@ -217,6 +232,10 @@ def add_foxglove_arguments(parser: argparse.ArgumentParser) -> None:
                        help=f"with --foxglove-server: address to bind (default {DEFAULT_HOST}, this machine only)")
     group.add_argument("--port", type=int, default=DEFAULT_PORT, metavar="N",
                        help=f"with --foxglove-server: port (default {DEFAULT_PORT}; 0 picks a free one)")
+    group.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                       help="with --foxglove-server: a web origin allowed to connect, e.g. https://app.foxglove.dev "
+                       "for Foxglove in a browser (repeatable; default none: web pages are refused, native clients "
+                       "that send no Origin connect)")
 
 
 def sink_from_args(
@@ -225,4 +244,23 @@ def sink_from_args(
     """The :class:`FoxgloveSink` the options ask for, or None without ``--foxglove-server``."""
     if not getattr(args, "foxglove_server", False):
         return None
-    return FoxgloveSink(channels=channels, rank=rank, parameters=parameters, host=args.host, port=args.port)
+    if not is_loopback(args.host):
+        import sys
+
+        print(f"svfdi: warning: the Foxglove server on {args.host}:{args.port} is readable by anyone who can reach "
+              "that address (the protocol has no authentication); keep the default 127.0.0.1 and tunnel the port "
+              "(ssh -L) to watch from another machine", file=sys.stderr, flush=True)
+    return FoxgloveSink(channels=channels, rank=rank, parameters=parameters, host=args.host, port=args.port,
+                        allow_origins=getattr(args, "allow_origin", None) or ())
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` names this machine only (127.0.0.0/8, ::1, localhost)."""
+    import ipaddress
+
+    if host.strip().lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False

@@ -46,8 +46,10 @@ from svfdi_stream.sinks.rerun_viewer import (
     has_display,
     port_in_use,
     rerun_executable,
+    start_child,
     start_web_viewer,
     stop_process,
+    viewer_command,
     wait_for_port,
     web_viewer_url,
 )
@@ -226,6 +228,7 @@ class RerunSink:
         self.path: Path | None = None
         self._closed = False
         self._web_process: subprocess.Popen | None = None
+        self.viewer_process: subprocess.Popen | None = None  # spawn: the native viewer, left running
         self._bucket_ns = int(round(1e9 / raw_rate_hz)) if raw_rate_hz > 0 else 0
         self._raw_carry: tuple[int, np.ndarray, int, int] | None = None  # bucket, sum, count, last t_ns
         self._raw_t: list[np.ndarray] = []
@@ -289,13 +292,15 @@ class RerunSink:
         exe = rerun_executable()
         if exe is None:
             raise ViewerError("cannot start the native Rerun viewer: no rerun executable found", field="--rerun-spawn")
-        already_running = port_in_use(port)
-        self._rr.spawn(port=port, connect=True, executable_path=exe, default_blueprint=self.blueprint,
-                       recording=self.rec)
-        if not already_running and not wait_for_port(port, 10.0):
-            raise ViewerError(f"the native Rerun viewer did not start (nothing listens on port {port})",
-                              field="--rerun-spawn")
+        # started here, not by rr.spawn: that one gives the viewer no bind address (Rerun's default is every
+        # interface); a viewer already on the port is reused as rr.spawn does
+        if not port_in_use(port):
+            self.viewer_process = start_child(viewer_command(exe, port), die_with_parent=False)
+            if not wait_for_port(port, 10.0):
+                raise ViewerError(f"the native Rerun viewer did not start (nothing listens on port {port})",
+                                  field="--rerun-spawn")
         self.url = f"rerun+http://127.0.0.1:{port}/proxy"
+        self.rec.connect_grpc(self.url, default_blueprint=self.blueprint)
 
     def _serve(self, grpc_port: int, web_port: int) -> None:
         rr = self._rr
@@ -577,12 +582,24 @@ class RerunSink:
                               columns=rr.Scalars.columns(scalars=y), strict=True)
 
     def _serve_until_interrupted(self) -> None:
+        import signal
+        import threading
+
         print(f"Replay finished; serving the Rerun viewer at {self.web_url} until Ctrl-C", file=sys.stderr)
+
+        def interrupt(signum, frame):  # noqa: ARG001 - SIGTERM ends the serving like Ctrl-C
+            raise KeyboardInterrupt
+
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGTERM, interrupt) if main else None
         try:
             while self._web_process is None or self._web_process.poll() is None:
                 time.sleep(0.5)
         except KeyboardInterrupt:
             print("stopped serving the Rerun viewer", file=sys.stderr)
+        finally:
+            if main:
+                signal.signal(signal.SIGTERM, previous)
 
     def _shutdown(self) -> None:
         self._closed = True

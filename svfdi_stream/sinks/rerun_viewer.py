@@ -20,8 +20,8 @@ from pathlib import Path
 
 from svfdi_stream.errors import SvfdiError
 
-__all__ = ["ViewerError", "rerun_executable", "web_viewer_url", "start_web_viewer", "stop_process",
-           "free_port", "port_in_use", "wait_for_port", "has_display"]
+__all__ = ["ViewerError", "rerun_executable", "web_viewer_url", "start_web_viewer", "start_child", "stop_process",
+           "viewer_command", "free_port", "port_in_use", "wait_for_port", "has_display"]
 
 
 class ViewerError(SvfdiError, RuntimeError):
@@ -77,16 +77,40 @@ def start_web_viewer(grpc_url: str, web_port: int, *, field: str = "--rerun-serv
     exe = rerun_executable()
     if exe is None:
         raise ViewerError("cannot serve the Rerun web viewer: no rerun executable found", field=field)
-    env = dict(os.environ, RERUN_APP_ONLY="true")
-    proc = subprocess.Popen(
-        [exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web_port), grpc_url],
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        env=env, start_new_session=True,
-    )
+    proc = start_child([exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web_port), grpc_url])
     if not wait_for_port(web_port, 15.0):
         stop_process(proc)
         raise ViewerError(f"the Rerun web viewer did not start on 127.0.0.1:{web_port}", field=field)
     return proc
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    """Linux: the child gets SIGTERM when this process ends, however it ends (SIGTERM, SIGKILL, a crash)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def start_child(argv: list[str], *, die_with_parent: bool = True) -> subprocess.Popen:
+    """A viewer or server process of ours, in its own session (stopped as a group by :func:`stop_process`).
+
+    ``die_with_parent`` (Linux): the kernel stops it when this process dies without stopping it (SIGTERM's
+    default action, SIGKILL), so no server of ours keeps its port after we are gone. Off for the native
+    viewer, a window the user keeps after the run (as ``rr.spawn`` detaches it).
+    """
+    env = dict(os.environ, RERUN_APP_ONLY="true")
+    linux = sys.platform.startswith("linux")
+    return subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=env, start_new_session=True,
+                            preexec_fn=_die_with_parent if die_with_parent and linux else None)
+
+
+def viewer_command(exe: str, port: int) -> list[str]:
+    """The native viewer on 127.0.0.1:``port`` (Rerun's own default would bind every interface)."""
+    return [exe, "--port", str(port), "--bind", "127.0.0.1", "--memory-limit", "75%"]
 
 
 def stop_process(proc: subprocess.Popen) -> None:
