@@ -21,9 +21,16 @@ window the Ritz pairs (θ_i, V) of A give σ_i ≈ √θ_i, and a residual certi
 |σ_i - √θ_i|; when it is too loose the subspace is improved by a block Rayleigh-Ritz step on [Ritz vectors,
 residual directions] (``_expand_step``: one product G W with W of k columns, the only O(n² k) work; k is
 about 2 hop at small hops, since that is the rank of the change; plain orthogonal iteration where the step
-cannot be formed) until it passes, and if it still does not pass the window falls back to the exact SVD of
-H (LAPACK), which also restarts Q. Windows that follow ones that needed a step take one before the first
-check.
+cannot be formed) until it passes or stops getting tighter. Windows that follow ones that needed a step
+take one before the first check.
+
+Dense windows. A window the tracker cannot certify (no gap below σ_r: noise clusters, more rank than
+modes, a dead channel) takes the eigenvalues of G itself (``_dense_window``: Householder + bisection of
+:mod:`svfdi_stream.engine._dense`, certified by Weyl's theorem with no gap condition); only if that bound
+misses the tolerance (σ_i tiny against σ_1) the SVD of H. After a failure the kernel stays dense for
+BACKOFF0 windows, doubled while the tracker fails again soon after its restart (from the eigenvectors of
+a dense window), and it also goes dense when blocks of tracked windows cost more steps than a dense solve
+(``COST_BLOCK``): no window costs much more than a sliding Gram + eigen-solve.
 
 State vectors (int ``ist``, float ``fst``) are indexed by the constants below.
 """
@@ -58,10 +65,15 @@ I_BACKOFF = 14  # the current length of a dense stretch (doubles while the track
 I_TRACK_RUN = 15  # windows certified by the tracker since it was last (re)started
 I_DENSE = 16  # windows computed by the dense Gram eigen-solve
 I_SVD = 17  # windows computed by the SVD of H (the dense bound did not meet the tolerance)
-N_ISTATE = 18
+I_BLK_WIN = 18  # tracked windows in the current block of COST_BLOCK (their cost against a dense solve)
+I_BLK_STEPS = 19  # improvement steps those windows took
+N_ISTATE = 20
 BACKOFF0 = 8  # first dense stretch; doubled up to BACKOFF_MAX while retries fail within TRACK_OK windows
 BACKOFF_MAX = 1024
 TRACK_OK = 64
+COST_BLOCK = 32  # every this many tracked windows: dense for a while if they averaged more steps per window
+# than a dense solve of the n × n Gram costs: about n / 40 steps (measured at n = 30-256), n / 80 from
+# LAZY_HOP on (where a tracked window also pays one product G Q)
 # float state
 F_MASS_G = 0  # Σ (‖a‖² + ‖b‖²) since the last exact rebuild: round-off scale of the lag products
 F_MASS_Z = 1  # the same since Z was last recomputed as G Q
@@ -374,8 +386,8 @@ def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig):
     fro_g = np.sqrt(max(fro2, 0.0))
     if vec:
         delta = gram_top_vectors(G, m, fro_g, lam, Q) + e_g
-    else:
-        delta = gram_top(G, m, fro_g, Wd, wv, cnt, lam) + e_g
+    else:  # only the r wanted values: bisection costs per value
+        delta = gram_top(G, r, fro_g, Wd, wv, cnt, lam) + e_g
     s1 = np.sqrt(max(lam[0] - delta, 0.0))  # σ_1 is at least this
     if not (s1 > 0.0 and delta < np.inf):
         return False
@@ -384,6 +396,58 @@ def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig):
             return False
         sig[i] = np.sqrt(max(lam[i], 0.0))
     return True
+
+
+# the engine's configuration, one int array (a few array arguments dispatch much faster than many)
+C_P, C_L, C_K, C_R, C_HOP, C_REFRESH, C_MAXIT, C_VEC, C_NR, C_M = range(10)
+N_CFG = 10
+
+
+@njit(**JIT)
+def layout(p, L, m, Nr):
+    """Offsets of ring, hist, nrm, G, Q, Z, A, S, theta, V, Wd in the one float buffer, and its length."""
+    n = p * L
+    sizes = (2 * Nr * p, L * L * p * p, L * L, n * n, n * m, n * m, m * m, m * m, m, m * m, n * n)
+    offs = []
+    o = 0
+    for sz in sizes:
+        offs.append(o)
+        o += sz
+    offs.append(o)
+    return offs
+
+
+@njit(**JIT)
+def views(buf, cfg):
+    """The state arrays as views of ``buf`` (see ``layout``)."""
+    p = cfg[C_P]
+    L = cfg[C_L]
+    m = cfg[C_M]
+    Nr = cfg[C_NR]
+    n = p * L
+    o = layout(p, L, m, Nr)
+    ring = buf[o[0] : o[1]].reshape((2 * Nr, p))
+    hist = buf[o[1] : o[2]].reshape((L, L, p, p))
+    nrm = buf[o[2] : o[3]].reshape((L, L))
+    G = buf[o[3] : o[4]].reshape((n, n))
+    Q = buf[o[4] : o[5]].reshape((n, m))
+    Z = buf[o[5] : o[6]].reshape((n, m))
+    A = buf[o[6] : o[7]].reshape((m, m))
+    S = buf[o[7] : o[8]].reshape((m, m))
+    theta = buf[o[8] : o[9]]
+    V = buf[o[9] : o[10]].reshape((m, m))
+    Wd = buf[o[10] : o[11]].reshape((n, n))
+    return ring, hist, nrm, G, Q, Z, A, S, theta, V, Wd
+
+
+@njit(**JIT)
+def update_packed(y, cfg, ist, fst, buf, out, tol):
+    """``update_kernel`` on the packed state (cfg ints, one float buffer): what ``WindowSVD`` calls."""
+    ring, hist, nrm, G, Q, Z, A, S, theta, V, Wd = views(buf, cfg)
+    return update_kernel(
+        y, ring, cfg[C_NR], cfg[C_P], cfg[C_L], cfg[C_K], cfg[C_R], cfg[C_HOP], cfg[C_REFRESH], tol,
+        cfg[C_MAXIT], cfg[C_VEC] == 1, ist, fst, hist, nrm, G, Q, Z, A, S, theta, V, Wd, out,
+    )  # fmt: skip
 
 
 @njit(**JIT)
@@ -411,6 +475,7 @@ def update_kernel(
     lam = np.empty(m)
     # large hops: sliding Z, A, S costs ~4 n m flops per sample, more than one BLAS product G Q per window
     lazy = hop >= LAZY_HOP
+    steps_dense = n / 80.0 if lazy else n / 40.0
     Om = np.empty((m, min(m, 2 * hop)))
     sketch2 = 2 * hop + 2 < m  # later steps: the Ritz vectors with the largest residuals
     Om2 = np.empty((m, min(m, 2 * hop + 2)))
@@ -542,6 +607,7 @@ def update_kernel(
         done = False
         have_g = False  # G assembled for this window
         tracking = ist[I_MODE] == 0 and ist[I_HAVE_Q] == 1
+        iters0 = ist[I_ITERS]
         if tracking and lazy:  # Z, A, S were not slid sample by sample: one product G Q instead
             _gram_at(hist, s, p, L, G, ist, t)
             have_g = True
@@ -611,6 +677,17 @@ def update_kernel(
             for i in range(r):
                 sig[i] = np.sqrt(max(theta[i], 0.0))
             ist[I_TRACK_RUN] += 1
+            ist[I_BLK_WIN] += 1
+            ist[I_BLK_STEPS] += ist[I_ITERS] - iters0
+            if ist[I_BLK_WIN] >= COST_BLOCK:
+                if ist[I_BLK_STEPS] > steps_dense * ist[I_BLK_WIN]:  # certified, but dearer than dense
+                    b_len = min(max(2 * ist[I_BACKOFF], BACKOFF0), BACKOFF_MAX)
+                    ist[I_BACKOFF] = b_len
+                    ist[I_UNTIL] = b_len
+                    ist[I_MODE] = 1
+                    ist[I_HAVE_Q] = 0
+                ist[I_BLK_WIN] = 0
+                ist[I_BLK_STEPS] = 0
         else:
             # ---- dense: eigenvalues of the maintained G, certified without any gap condition ----
             if tracking:  # the tracker failed on this window: dense for a while, longer if it keeps failing
@@ -648,6 +725,8 @@ def update_kernel(
                 ist[I_MODE] = 0
                 ist[I_HAVE_Q] = 1
                 ist[I_TRACK_RUN] = 0
+                ist[I_BLK_WIN] = 0
+                ist[I_BLK_STEPS] = 0
                 ist[I_STEPPED] = 0
                 _refresh_products(G, Q, Z, A, S)
                 fst[F_MASS_Z] = 0.0
