@@ -39,9 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--field", metavar="F", help="which field holds the samples (see svfdi replay)")
     parser.add_argument("--channels", metavar="A,B,...", type=parse_channels, dest="names",
                         help="channel names when the recordings have none (see svfdi replay)")
-    parser.add_argument("--feature", choices=("auto", "sv", "subspace"), default="auto",
+    parser.add_argument("--feature", choices=("auto", "sv", "subspace", "process"), default="auto",
                         help="sv: the paper's normalised singular values (impulse data); subspace: principal "
-                             "angles to the nominal subspace (ambient data); auto: chosen from the data")
+                             "angles to the nominal subspace (ambient data); process: level, spread and "
+                             "coupling of the standardised channels (process plants); auto: chosen from the data")
     parser.add_argument("--normalise", choices=("energy", "sigma1", "raw"), default="energy",
                         help="singular-value normalisation of the sv feature (raw: none)")
     parser.add_argument("--decimate", type=int, metavar="Q", help="decimation factor (anti-alias filtered)")
@@ -166,14 +167,13 @@ def timing_text(sources: list[dict[str, Any]], nominal: list) -> str:
     period = sources[0]["period_s"] if sources else 0.0
     gaps = sum(e.get("gaps", 0) for e in sources)
     bridged = sum(e.get("bridged_samples", 0) for e in sources)
-    return (f"the longest gap-free stretch is {longest} samples ({longest * period:g} s at {period:g} s per "
-            f"sample; {gaps} gaps over the --max-gap of {sources[0]['max_gap_s']:g} s split the data, "
-            f"{bridged} dropped samples were bridged)")
+    return (f"the recordings hold at most {longest} samples ({longest * period:g} s) without a gap over the "
+            f"--max-gap of {sources[0]['max_gap_s']:g} s ({gaps} such gaps; {bridged} dropped samples bridged)")
 
 
 def run(args: argparse.Namespace) -> int:
-    from svfdi_stream.errors import ConfigError, DataError, SignatureError
     from svfdi_stream.detect.signature import DEFAULT_FALSE_ALARMS_PER_HOUR, DEFAULT_SURROGATE_HOURS, Signature
+    from svfdi_stream.errors import ConfigError, DataError
 
     for name in ("decimate", "rows", "cols", "rank", "hop"):
         v = getattr(args, name)
@@ -221,6 +221,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--parameters needs --model", field="--parameters")
 
     command = "svfdi learn " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["learn"] else ""
+    import numpy as np
 
     def learn(nominal: list, sources: list) -> Any:
         try:
@@ -235,6 +236,9 @@ def run(args: argparse.Namespace) -> int:
         except DataError as err:  # the data as a whole: say what the recordings hold
             raise DataError(f"{err.message}; {timing_text(sources, nominal)}", file=", ".join(args.nominal),
                             field=err.field) from None
+        except np.linalg.LinAlgError as err:  # degenerate data the checks above did not foresee
+            raise DataError(f"the nominal data are degenerate for this configuration ({err})",
+                            file=", ".join(args.nominal)) from None
 
     sig = learn(nominal, sources)
     from svfdi_stream.io.source import max_gap_limit

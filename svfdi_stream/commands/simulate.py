@@ -13,8 +13,9 @@ ENCODINGS = ("batch", "ros2-jointstate", "ros2-array", "json")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plant", required=True, metavar="NAME|FILE",
                         help="preset (paper-uncoupled, paper-coupled, chain4) or a plant TOML file")
-    parser.add_argument("--fault", metavar="PARAM:+5%@120s[:ramp=30s]",
-                        help="a parameter drift: relative size, onset time, optional ramp duration")
+    parser.add_argument("--fault", action="append", default=[], metavar="PARAM:+5%@120s[:ramp=30s]",
+                        help="a parameter drift: size in percent, onset time, optional ramp duration; "
+                        "repeat for several faults, which apply together")
     parser.add_argument("--environment", metavar="SPEC",
                         help="a temperature that moves parameters, e.g. daily=8,walk=0.5,coef=springs:-0.4%%,record=T: "
                              "a daily cycle of +-8 C (peak at 15 h) plus weather (an Ornstein-Uhlenbeck walk of std "
@@ -96,10 +97,10 @@ def run(args: argparse.Namespace) -> int:
     inputs = {"--plant": args.plant if os.path.isfile(args.plant) else None}
     safe_output.claim(targets, inputs, force=args.force)
     plant = get_plant(args.plant)
-    fault = parse_fault(args.fault) if args.fault else None
+    faults = [parse_fault(f) for f in args.fault]
     environment = parse_environment(args.environment) if args.environment else None
     sim = simulate(plant, duration_s=args.duration, rate_hz=args.rate, excitation=args.excitation,
-                   snr_db=args.snr_db, fault=fault, seed=args.seed, impulse_period_s=args.impulse_period,
+                   snr_db=args.snr_db, fault=faults, seed=args.seed, impulse_period_s=args.impulse_period,
                    environment=environment)
     from svfdi_stream.io.writer import write_recording
 
@@ -135,9 +136,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        fault_text = "no fault" if fault is None else (
-            f"{fault.parameter} {fault.drift:+.1%} at {fault.onset_s:g} s"
-            + (f" over {fault.ramp_s:g} s" if fault.ramp_s else ""))
+        fault_text = ", ".join(f"{f.parameter} {f.drift:+.1%} at {f.onset_s:g} s"
+                               + (f" over {f.ramp_s:g} s" if f.ramp_s else "") for f in faults) or "no fault"
         if environment is not None:
             fault_text += f", temperature {environment.mean_c:g} +- {environment.daily_c:g} C daily"
         print(f"wrote {args.output}: {plant.name}, {sim.y.shape[0]} samples x {len(sim.channels)} channels "

@@ -1,19 +1,19 @@
 """The streaming monitor: features → calibrated tests → alarm state → isolation, per window.
 
-Per window the monitor computes the feature (see :mod:`svfdi_stream.detect.features`), the omnibus T² and,
-for a version-2 signature with fault or modal directions, the GLR accumulated since a candidate onset
-(:mod:`svfdi_stream.detect.accumulate`; its winning length gives the onset estimate). Version-1 signatures
-(and signatures without directions) have instead the directional GLR and a CUSUM: two-sided per fault
-direction on the standardised projections when there are directions, else over T². Each test is
-thresholded at its own calibrated threshold; the window's ``statistic`` is the largest ratio statistic /
-threshold over the tests, so ``threshold`` is 1. The alarm state machine raises after ``raise_windows``
-consecutive windows at or above 1 (at once when the CUSUM or the accumulated GLR is above its threshold:
-its build-up is its own minimum duration) and clears after ``clear_windows`` consecutive windows below
-``clear_ratio``. The onset estimate is the end of the last window at which the CUSUM (for the directional
-one: the sum that is largest) was at zero before the raise. The isolation ranks the parameters on the
-feature pooled over every window that starts at or after the onset (all windows since the onset when none
-does yet), at the raise and again at every window while the alarm is raised; with modal directions it
-also fits the modes' frequency and damping shifts there (:func:`svfdi_stream.detect.modal.rank_modes`).
+Per window the monitor computes the feature (see :mod:`svfdi_stream.detect.features`), the omnibus T², the
+directional GLR (when the signature has fault directions) and a CUSUM: two-sided per fault direction on the
+standardised projections when there are directions, else over T². A version-2 signature with fault or modal
+directions has instead of these two the GLR accumulated since a candidate onset
+(:mod:`svfdi_stream.detect.accumulate`; its winning length gives the onset estimate, and an alarm with modal
+directions also reports the modes' shifts, :func:`svfdi_stream.detect.modal.rank_modes`). Each test is thresholded at its own
+calibrated threshold; the window's ``statistic`` is the largest ratio statistic / threshold over the
+tests, so ``threshold`` is 1. The alarm state machine raises after ``raise_windows`` consecutive windows at
+or above 1 (at once when the CUSUM is above its threshold: its build-up is its own minimum duration) and
+clears after ``clear_windows`` consecutive windows below ``clear_ratio``. The onset estimate
+is the end of the last window at which the CUSUM (for the directional one: the sum that is largest) was at
+zero before the raise. The isolation ranks the parameters on the feature pooled over every window that
+starts at or after the onset (all windows since the onset when none does yet), at the raise and again at
+every window while the alarm is raised.
 
 With nominal variation in the signature (:mod:`svfdi_stream.detect.nuisance`), the condition channels are
 split off the input, each window's feature is corrected to the nominal conditions, every test and the
@@ -64,7 +64,10 @@ class _Alarm:
     latest: tuple[Hypothesis, ...]
     cleared_ns: int | None = None
     peak: float = 0.0
+    channels_at_raise: list = field(default_factory=list)
+    channels: list = field(default_factory=list)
     nominal_share: float | None = None
+    nominal_share_at_raise: float | None = None
     modes_at_raise: tuple[ModeShift, ...] = ()
     modes: tuple[ModeShift, ...] = ()
 
@@ -122,12 +125,14 @@ class Monitor:
             if c.get("kind") == "directional" and self._glr is not None:
                 self._dcusum = DirectionalCusum(scale=np.asarray(c["scale"], float), k=c["k"])
             else:
-                self._cusum = Cusum(source=None, center=c["center"], spread=c["spread"], k=c["k"])
+                self._cusum = Cusum(source=None, center=c["center"], spread=c["spread"], k=c["k"],
+                                    cap=c.get("cap"))
             self._h_cusum = float(c["threshold"])
         self._reset_hist: deque[int] = deque(maxlen=HISTORY_WINDOWS)  # window end times by running index
         self._state = AlarmState(raise_windows=raise_windows, clear_windows=clear_windows, clear_ratio=clear_ratio)
         self._pooled0 = np.asarray(signature.stats.get("pooled_nominal", np.zeros(mean.shape)), float)
         self._window = 0
+        self._nan_windows = 0
         self._last_share: float | None = None
         self._samples_since_reset = 0
         self._t_hist: deque[int] = deque(maxlen=HISTORY_WINDOWS)
@@ -165,6 +170,16 @@ class Monitor:
     def windows(self) -> int:
         return self._window
 
+    @property
+    def hankel_rank(self) -> int:
+        """Values per window of ``WindowBatch.hankel_sigma`` (the data Hankel's normalised σ_1..σ_r)."""
+        return int(self._feature.hankel_rank)
+
+    @property
+    def nan_windows(self) -> int:
+        """Windows that held a NaN or inf sample (NaN statistics, skipped by the tests)."""
+        return self._nan_windows
+
     # ------------------------------------------------------------------ streaming
     def reset(self) -> None:
         """After a gap in the stream: windows restart from new samples; the alarm state is kept."""
@@ -183,6 +198,7 @@ class Monitor:
         feats = self._feature.update(y[:, self._mon_idx] if self._cond_idx.size else y)
         n = feats.shape[0]
         q = len(self.parameters)
+        hr = self._feature.hankel_rank
         ends = self._feature.end_index - self._samples_since_reset
         offsets = None
         if self._condwin is not None:
@@ -191,27 +207,38 @@ class Monitor:
         if n == 0:
             self.last_ratios = {}
             self._samples_since_reset += y.shape[0]
-            return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters))
+            return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters, hankel_rank=hr))
         t_end = t_ns[ends]
         self._samples_since_reset += y.shape[0]
         pools = self._feature.pool
-        stat_o = self._omnibus.update(feats) / self._h_omni
+        # a window that held a NaN or inf sample is a gap: its statistics are NaN, the tests skip it
+        good = np.isfinite(feats).all(axis=1)
+        self._nan_windows += int(n - good.sum())
+
+        def spread(v: np.ndarray) -> np.ndarray:  # per good window → per window, NaN for the bad ones
+            out = np.full((n, *v.shape[1:]), np.nan)
+            out[good] = v
+            return out
+
+        fg = feats[good]
+        stat_o = spread(self._omnibus.update(fg) / self._h_omni)
         ratio = stat_o.copy()
         scores = np.zeros((n, q)) if q else None
         z = None
         if self._glr is not None:
-            g = self._glr.update(feats)
+            g = spread(self._glr.update(fg))
             ratio = np.maximum(ratio, g / self._h_glr)
             primary = g
             if self._dcusum is not None:
-                z = self._glr.standardised(feats)
+                z = spread(self._glr.standardised(fg))
         else:
             primary = stat_o * self._h_omni
         alarm = np.empty(n, bool)
         events: list[AlarmEvent] = []
         per_test = {"omnibus": stat_o.copy()}
         if self._acc is not None:
-            acc = self._acc.update((feats - self._mean) @ self._W) / self._h_acc
+            acc = spread(self._acc.update((fg - self._mean) @ self._W) / self._h_acc)
+            lengths = spread(self._acc.last_length.astype(float))
             per_test["accumulated"] = acc
         else:
             per_test["cusum"] = np.empty(n)
@@ -219,12 +246,19 @@ class Monitor:
             per_test["glr"] = g / self._h_glr
         index = np.arange(self._window, self._window + n, dtype=np.int64)
         for i in range(n):
+            if not good[i]:
+                if self._acc is None:
+                    per_test["cusum"][i] = np.nan
+                alarm[i] = self._state.active
+                if scores is not None:
+                    scores[i] = scores[i - 1] if i else np.nan
+                continue
             t = int(t_end[i])
             self._reset_hist.append(t)
             if self._acc is not None:
                 c = float(acc[i])
                 # onset: the end of the last window before the winning accumulation length
-                back = int(self._acc.last_length[i])
+                back = int(lengths[i])
                 self._reset_t = None if back >= len(self._reset_hist) else self._reset_hist[-1 - back]
                 ratio[i] = max(ratio[i], c)
                 sustained = c >= 1.0
@@ -253,12 +287,15 @@ class Monitor:
                 onset = self._reset_t if self._reset_t is not None and self._reset_t < t else None
                 iso, modes = self._isolate(onset, t)
                 self._open = _Alarm(t, onset, float(ratio[i]), iso, iso, peak=float(ratio[i]),
-                                    nominal_share=self._last_share, modes_at_raise=modes, modes=modes)
+                                    nominal_share=self._last_share, nominal_share_at_raise=self._last_share,
+                                    modes_at_raise=modes, modes=modes)
+                self._open.channels_at_raise = self._open.channels = self._moved_channels(onset)
                 self._alarms.append(self._open)
                 events.append(AlarmEvent("raised", t, int(index[i]), float(ratio[i]), 1.0, onset, iso, modes))
             elif self._open is not None:
                 self._open.peak = max(self._open.peak, float(ratio[i]))
                 self._open.latest, self._open.modes = self._isolate(self._open.onset_ns, t)
+                self._open.channels = self._moved_channels(self._open.onset_ns)
                 self._open.nominal_share = self._last_share
                 if kind == "cleared":
                     self._open.cleared_ns = t
@@ -273,14 +310,11 @@ class Monitor:
         self.last_ratios = per_test
         batch = WindowBatch(t_ns=t_end.astype(np.int64), index=index, sigma=self._feature.sigma.copy(),
                             statistic=ratio, threshold=np.ones(n), alarm=alarm, scores=scores,
-                            parameters=self.parameters)
+                            parameters=self.parameters, hankel_sigma=self._feature.hankel_sigma.copy())
         return MonitorUpdate(batch, events)
 
-    def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[tuple[Hypothesis, ...], tuple[ModeShift, ...]]:
-        """Rank parameters and modes on the pool vectors of the windows since the onset."""
-        self._last_share = None
-        if not self._cum_hist or (self._dirs is None and self._variation is None and self._modal is None):
-            return (), ()
+    def _pool_since(self, onset_ns: int | None) -> tuple[np.ndarray, np.ndarray, int, int, int]:
+        """Mean pool vector of the windows since the onset; window end times, first and last index, count."""
         times = np.fromiter(self._t_hist, np.int64, len(self._t_hist))
         last = len(times) - 1
         if onset_ns is None:
@@ -291,7 +325,22 @@ class Monitor:
             first = int(full[0]) if len(full) else (int(after[0]) if len(after) else last)
         count = last - first + 1
         total = self._cum_hist[last] - (self._cum_hist[first - 1] if first > 0 else 0.0)
-        pooled = self._feature.from_pooled(total / count) - self._pooled0
+        return total / count, times, first, last, count
+
+    def _moved_channels(self, onset_ns: int | None) -> list[dict[str, Any]]:
+        """Features that rank sensors (process plants): the channels that moved most since the onset."""
+        rank = getattr(self._feature, "rank_channels", None)
+        if rank is None or not self._cum_hist:
+            return []
+        return rank(self._pool_since(onset_ns)[0], self.signature.monitored)
+
+    def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[tuple[Hypothesis, ...], tuple[ModeShift, ...]]:
+        """Rank parameters and modes on the pool vectors of the windows since the onset."""
+        self._last_share = None
+        if not self._cum_hist or (self._dirs is None and self._variation is None and self._modal is None):
+            return (), ()
+        pool, times, first, last, count = self._pool_since(onset_ns)
+        pooled = self._feature.from_pooled(pool) - self._pooled0
         if self._variation is not None:
             effect = None
             if self._off_hist:
@@ -331,9 +380,11 @@ class Monitor:
                    "statistic": a.statistic,
                    "isolation_at_raise": [h.to_json() for h in a.at_raise],
                    "isolation": [h.to_json() for h in a.latest],
-                   **({} if a.nominal_share is None else {"nominal_variation": a.nominal_share}),
+                   **({"channels_at_raise": a.channels_at_raise, "channels": a.channels} if a.channels else {}),
+                   **({} if a.nominal_share is None else {"nominal_variation": a.nominal_share,
+                                                     "nominal_variation_at_raise": a.nominal_share_at_raise}),
                    **({} if self._modal is None else {"modes_at_raise": [m.to_json() for m in a.modes_at_raise],
                                                      "modes": [m.to_json() for m in a.modes]})}
                   for a in self._alarms]
-        return {"windows": int(self._window), "first_alarm_s": alarms[0]["raised_s"] if alarms else None,
-                "config": self.config, "alarms": alarms}
+        return {"windows": int(self._window), "nan_windows": int(self._nan_windows),
+                "first_alarm_s": alarms[0]["raised_s"] if alarms else None, "config": self.config, "alarms": alarms}

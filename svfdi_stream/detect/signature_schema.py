@@ -252,7 +252,7 @@ SCHEMA: dict[str, Any] = {
     "version": integer(1, 1_000_000),
     "channels": names(bind="p"),
     "config": {
-        "feature": text("sv", "subspace"),
+        "feature": text("sv", "subspace", "process"),
         "rate_hz": number(positive=True),
         "decimate": integer(bind="decimate"),
         "rows": integer(bind="L"),
@@ -261,7 +261,7 @@ SCHEMA: dict[str, Any] = {
         "hop": integer(),
         "normalise": text(optional=True),
     },
-    "reference": obj({"kind": text("sv", "subspace", optional=True)}),
+    "reference": obj({"kind": text("sv", "subspace", "process", optional=True)}),
     "stats": {
         "mean": array("d"),
         "covariance": array("d", "d", spd=True),
@@ -281,7 +281,8 @@ SCHEMA: dict[str, Any] = {
 }
 
 #: The version-1 CUSUM test (absent when the signature has the accumulated GLR).
-CUSUM = _test({"threshold": number(positive=True), "k": number(lo=0.0)})
+CUSUM = _test({"threshold": number(positive=True), "k": number(lo=0.0),
+               "cap": number(positive=True, optional=True)})
 #: The accumulated GLR's parameters (version 2, ``thresholds.tests.accumulated.test``).
 ACCUMULATED = {"basis": text("directions", "modal"), "threshold": number(positive=True),
                "test": {"lengths": array("M", positive=True), "lrv": array("M", "c", positive=True),
@@ -293,6 +294,10 @@ REFERENCES: dict[str, dict[str, Any]] = {
     "subspace": {"mean": array("p"), "scale": array("p", positive=True), "U0": array("pL", "r"),
                  "V0": array("pL", "r"), "U0perp": array("pL", None), "Wf": array("pL", "pL"),
                  "Wp": array("pL", "pL"), "ridge": number(lo=0.0, optional=True)},
+    # the PCA model of the stacked samples (detect/process.py): r components and their eigenvalues
+    "process": {"mean": array("p"), "scale": array("p", positive=True), "components": array("pL", "r"),
+                "eigenvalues": array("r", positive=True), "t2_mean": number(positive=True),
+                "spe_mean": number(positive=True)},
 }
 
 

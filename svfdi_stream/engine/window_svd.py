@@ -15,9 +15,32 @@ Methods. ``method="exact"`` rebuilds H and calls LAPACK (``numpy.linalg.svd``) p
 :mod:`svfdi_stream.engine._kernels`): sliding lag products of the Gram G = H Hᵀ, a warm-started subspace
 of r + g directions kept consistent with G at O(pL (r + g)) per sample, Ritz values per window with a
 residual certificate of their error, block Rayleigh-Ritz steps on the Ritz vectors and their residuals when
-the certificate is too loose, an exact rebuild of the lag products every ``refresh`` samples, and the exact
-SVD of the window as a per-window fallback. Every emitted value is certified to |σ̂_i - σ_i| <= ``tol`` · σ_1
-(default 1e-7) or computed exactly.
+the certificate is too loose, and an exact rebuild of the lag products every ``refresh`` samples. Every
+emitted value is certified to |σ̂_i - σ_i| <= ``tol`` · σ_1 (default 1e-7, inside the 1e-6 contract) or
+computed exactly.
+
+Certificates. (1) Tracked windows: with θ the Ritz values of the m = r + g dimensional subspace, R its
+residual G U - U Θ and C the compression of G to the complement (λ_max(C) bounded through trace and
+Frobenius norm), Cauchy interlacing gives θ_i <= λ_i, and λ_i <= θ_i + 2‖R_r‖²/(η + √(η² + 4‖R_r‖²)) when
+there is a gap η = θ_i - max(θ_{r+1}, λ_max(C)) - ‖R_g‖ > 0 (Li & Li), or, with no gap at all (a cluster
+at the rank boundary held by the guard block), λ_i <= max(θ_i, λ_max(C)) + ‖R‖_F by Weyl's theorem on
+G = diag(Θ, C) + [[0, Bᵀ], [B, 0]], ‖B‖ <= ‖R‖_F. (2) Dense windows (:mod:`svfdi_stream.engine._dense`):
+when σ_r sits inside a cluster of noise singular values (noise-dominated data, more rank than modes, a
+dead channel) no subspace bound can pass, because λ_max(C) is itself of the size of λ_r. Those windows
+take the eigenvalues of the maintained n × n Gram instead of the SVD of the n × K matrix H: Householder
+tridiagonalisation (backward stable, ‖E‖ <= c n u ‖G‖_F) and bisection with Sturm counts, so by Weyl each
+λ̂_i is within δ = c n u ‖G‖_F + e_G of λ_i(H Hᵀ) whatever the gaps (e_G: the round-off of the sliding
+sums). The square root is harmless for the absolute contract: |√λ̂ - √λ| <= min(√δ, δ / (√λ̂ + √(λ̂ - δ))),
+so σ_i near σ_1 carry an error of about δ / (2 σ_1), and even σ_i = 0 is within √δ; a Gram error
+δ <= 1e-12 σ_1² meets 1e-6 σ_1 for every i, and here δ is about 1e-13 λ_1 at n = 256. Only windows
+whose tiny σ_i (below a few 1e-6 σ_1) miss the tighter ``tol`` go to the SVD of H.
+
+Paths. The kernel starts from a dense window (its eigenvectors start the tracker). A tracked window whose
+certificate does not pass after the improvement steps, or a block of 32 tracked windows that averaged
+more steps than a dense solve costs (max(2, pL / 40)), switches to dense windows for a stretch of 8
+windows, doubled (up to 1024) while the tracker keeps failing soon after it is restarted. So on any data a
+window costs at most about one dense Gram eigen-solve plus the O((pL)²) per-sample Gram update: what a
+plain sliding Gram + ``eigvalsh`` costs, and on data with a gap far less.
 
 Non-finite input: every window containing a NaN or inf sample is a row of NaN; the engine rebuilds its
 state from the data once the bad samples have left the window, so later windows are exact again.
@@ -45,8 +68,10 @@ class EngineState:
     windows : windows emitted (NaN windows included)
     refreshes : exact rebuilds of the sliding Gram (periodic, at start and after gaps or bad samples)
     iterations : subspace improvement steps (each one O((pL)² (r + g)) product with G)
-    fallbacks : windows computed by the exact SVD because the certificate did not pass
+    fallbacks : windows the tracked subspace did not certify, computed by a dense solve instead
     resets : calls of :meth:`WindowSVD.reset`
+    dense : of the fallbacks, those from the eigen-solve of the maintained Gram (the usual dense path)
+    svd : of the fallbacks, those from the SVD of H (the Gram bound missed the tolerance)
     """
 
     samples: int
@@ -55,6 +80,8 @@ class EngineState:
     iterations: int
     fallbacks: int
     resets: int
+    dense: int = 0
+    svd: int = 0
 
 
 def _int_arg(value: object, name: str, lo: int, hi: int | None = None) -> int:
@@ -150,18 +177,18 @@ class WindowSVD:
             m = r + g
             n = self._n
             self._Nr = self._N + 1  # one sample more than a window: the column that just left
-            self._ring = np.zeros((2 * self._Nr, p))
             self._ist = np.zeros(kern.N_ISTATE, dtype=np.int64)
             self._fst = np.zeros(kern.N_FSTATE)
-            self._hist = np.zeros((L, L, p, p))
-            self._nrm = np.zeros((L, L))
-            self._G = np.zeros((n, n))
-            self._Q = np.zeros((n, m))
-            self._Z = np.zeros((n, m))
-            self._A = np.zeros((m, m))
-            self._S = np.zeros((m, m))
-            self._theta = np.zeros(m)
-            self._V = np.zeros((m, m))
+            self._cfg = np.zeros(kern.N_CFG, dtype=np.int64)
+            self._cfg[[kern.C_P, kern.C_L, kern.C_K, kern.C_R, kern.C_HOP]] = p, L, K, r, h
+            self._cfg[[kern.C_REFRESH, kern.C_MAXIT, kern.C_VEC, kern.C_NR, kern.C_M]] = (
+                refresh, config.ENGINE_MAX_ITER, int(self.vectors), self._Nr, m
+            )
+            # ring (2 (N+1) × p), lag products (L × L × p × p) and their norms, G and the dense solve's work
+            # space (n × n each), Q, Z (n × m), A, S, V (m × m), θ: O(n² + N p) in one buffer
+            self._buf = np.zeros(kern.layout(p, L, m, self._Nr)[-1])
+            (self._ring, self._hist, self._nrm, self._G, self._Q, self._Z, self._A, self._S, self._theta,
+             self._V, self._Wd) = kern.views(self._buf, self._cfg)  # fmt: skip
         else:
             self._tail = np.zeros((0, p))
             self._counters = {"windows": 0}
@@ -178,6 +205,9 @@ class WindowSVD:
             self._ist[k.I_VALID] = 0
             self._ist[k.I_STEPPED] = 0
             self._ist[k.I_G_T] = -1
+            self._ist[k.I_MODE] = 0
+            self._ist[k.I_TRACK_RUN] = 0
+            self._ist[k.I_UNTIL] = 0
         else:
             self._tail = np.zeros((0, self.channels))
             self._last_u = None
@@ -190,9 +220,12 @@ class WindowSVD:
 
     def _count_windows(self, n: int) -> int:
         first_end = self._N - 1
-        lo, hi = self._seen, self._seen + n - 1
+        lo = self._seen
+        hi = lo + n - 1
         if n == 0 or hi < first_end:
             return 0
+        if self.hop == 1:
+            return hi - (lo if lo > first_end else first_end) + 1
         start = max(lo, first_end)
         k0 = -(-(start - first_end) // self.hop)
         e0 = first_end + k0 * self.hop
@@ -235,12 +268,7 @@ class WindowSVD:
         return out
 
     def _update_fast(self, y: np.ndarray, out: np.ndarray) -> int:
-        return self._kern.update_kernel(
-            y, self._ring, self._Nr, self.channels, self.rows, self.cols, self.rank, self.hop,
-            self.refresh, self.tol, config.ENGINE_MAX_ITER,
-            self._ist, self._fst, self._hist, self._nrm, self._G, self._Q, self._Z, self._A, self._S,
-            self._theta, self._V, out,
-        )  # fmt: skip
+        return self._kern.update_packed(y, self._cfg, self._ist, self._fst, self._buf, out, self.tol)
 
     def _update_exact(self, y: np.ndarray, out: np.ndarray) -> int:
         N, L, K, p, r = self._N, self.rows, self.cols, self.channels, self.rank
@@ -291,6 +319,14 @@ class WindowSVD:
         return _fix_signs(self._Q @ self._V[:, : self.rank])
 
     @property
+    def nbytes(self) -> int:
+        """Bytes held by the engine's arrays: O((pL)² + N p) for the fast path (G, the lag products, the
+        dense solve's work space, the ring of N + 1 samples, the tracked basis), O(N p) for ``exact``."""
+        if self.method == "fast":
+            return int(self._buf.nbytes + self._ist.nbytes + self._fst.nbytes + self._cfg.nbytes)
+        return int(self._tail.nbytes)
+
+    @property
     def state(self) -> EngineState:
         """Counters (read-only snapshot)."""
         if self.method == "fast":
@@ -303,6 +339,8 @@ class WindowSVD:
                 iterations=int(ist[k.I_ITERS]),
                 fallbacks=int(ist[k.I_FALLBACKS]),
                 resets=self._resets,
+                dense=int(ist[k.I_DENSE]),
+                svd=int(ist[k.I_SVD]),
             )
         return EngineState(
             samples=self._samples,
