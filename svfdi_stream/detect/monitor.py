@@ -5,15 +5,15 @@ directional GLR (when the signature has fault directions) and a CUSUM: two-sided
 standardised projections when there are directions, else over T². A version-2 signature with fault or modal
 directions has instead of these two the GLR accumulated since a candidate onset
 (:mod:`svfdi_stream.detect.accumulate`; its winning length gives the onset estimate, and an alarm with modal
-directions also reports the modes' shifts, :func:`svfdi_stream.detect.modal.rank_modes`). Each test is thresholded at its own
-calibrated threshold; the window's ``statistic`` is the largest ratio statistic / threshold over the
-tests, so ``threshold`` is 1. The alarm state machine raises after ``raise_windows`` consecutive windows at
-or above 1 (at once when the CUSUM is above its threshold: its build-up is its own minimum duration) and
-clears after ``clear_windows`` consecutive windows below ``clear_ratio``. The onset estimate
-is the end of the last window at which the CUSUM (for the directional one: the sum that is largest) was at
-zero before the raise. The isolation ranks the parameters on the feature pooled over every window that
-starts at or after the onset (all windows since the onset when none does yet), at the raise and again at
-every window while the alarm is raised.
+directions also reports the modes' shifts, :func:`svfdi_stream.detect.modal.rank_modes`). Each test is
+thresholded at its own calibrated threshold; the window's ``statistic`` is the largest ratio statistic /
+threshold over the tests, so ``threshold`` is 1. The alarm state machine raises after ``raise_windows``
+consecutive windows at or above 1 (at once when the CUSUM is above its threshold: its build-up is its own
+minimum duration) and clears after ``clear_windows`` consecutive windows below ``clear_ratio``. The onset
+estimate is the end of the last window at which the CUSUM (for the directional one: the sum that is largest)
+was at zero before the raise. The isolation ranks the parameters on the feature pooled over every window that
+starts at or after the onset (all windows since the onset when none does yet), at the raise and again at every
+window while the alarm is raised.
 
 With nominal variation in the signature (:mod:`svfdi_stream.detect.nuisance`), the condition channels are
 split off the input, each window's feature is corrected to the nominal conditions, every test and the
