@@ -23,6 +23,7 @@ from svfdi_stream.errors import DataError
 __all__ = ["calibrate_threshold", "calibrate_accumulated"]
 
 SURROGATE_SEED = 20231
+MAX_SURROGATE_WINDOWS = 30_000  # the learn-time budget: 24 h at hops of 3 s or more, 8.3 h at a 1 s hop
 # per-window projections are clipped at this many nominal standard deviations: not the parameter directions
 # (a 5 % drift moves one window by ~4-6 sd, and the first windows after an abrupt change further: a clip at
 # 6 sd slowed chain4 detections from 13-101 s to 27-91 s) but the modal subspace, whose projections have
@@ -98,8 +99,8 @@ def calibrate_accumulated(*, make_feature: Callable[[], Any], segments: Sequence
     n_nominal = int(sum(len(w) for w in nominal_w))
     sur_w: list[np.ndarray] = []
     if surrogate_hours > 0:
-        for y in phase_surrogates(segments, samples=int(surrogate_hours * 3600.0 * rate_hz), seed=seed,
-                                  fresh=True):
+        hours = min(surrogate_hours, MAX_SURROGATE_WINDOWS * hop_s / 3600.0)
+        for y in phase_surrogates(segments, samples=int(hours * 3600.0 * rate_hz), seed=seed, fresh=True):
             x = make_feature().update(y)
             if len(x):
                 sur_w.append((x - mean) @ W)
