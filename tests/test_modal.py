@@ -55,7 +55,8 @@ def test_modes_reach_the_output_recording_and_its_log(modal_sig, tmp_path):
     up = Monitor(modal_sig).update(run.y, run.t_ns)
     raised = [e for e in up.events if e.kind == "raised"][0]
     path = tmp_path / "out.mcap"
-    with OutputRecording(path, channels=PLANT.channels, rank=modal_sig.config.rank) as out:
+    with OutputRecording(path, channels=PLANT.channels, rank=modal_sig.config.rank,
+                         hankel_rank=up.windows.hankel_sigma.shape[1]) as out:
         out.on_windows(up.windows)
         out.on_event(raised)
     got = read_output(path)
