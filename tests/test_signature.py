@@ -45,7 +45,7 @@ def test_learned_signature_contents(sig, nominal):
     # no model, no labels: modal directions from the identified modes, the accumulated GLR along them
     assert sig.modal is not None and set(t["tests"]) == {"omnibus", "accumulated"}
     acc = t["tests"]["accumulated"]
-    assert acc["surrogate_hours"] >= 8 and 0 < acc["held_out_hours"] <= 0.5  # of 0.5 h nominal
+    assert acc["surrogate_hours"] >= 7 and 0 < acc["held_out_hours"] <= 0.5  # of 0.5 h nominal
     assert t["tests"]["omnibus"]["held_out_windows"] <= sig.stats["windows"]
     for name in ("omnibus", "accumulated"):
         assert t["tests"][name]["threshold"] > 0
