@@ -86,11 +86,57 @@ def _pieces(t_ns: np.ndarray, y: np.ndarray, max_span_ns: int | None) -> Iterabl
 
 @dataclass
 class RunState:
-    """What a run has seen so far: kept up to date while it runs, so partial runs can be summarised."""
+    """What a run has seen so far: kept up to date while it runs, so partial runs can be summarised.
+
+    ``windows`` counts the windows, ``far_windows`` those whose statistic was over :data:`FAR_RATIO` times
+    its threshold, ``log_ratio_sum`` sums ln(statistic / threshold) over the windows (for the fit warning).
+    """
 
     samples: int = 0
     t_first_ns: int | None = None
     events: list[AlarmEvent | StreamEvent] = field(default_factory=list)
+    windows: int = 0
+    far_windows: int = 0
+    log_ratio_sum: float = 0.0
+    t_last_ns: int = 0
+
+
+#: A window whose statistic is this many times its threshold is far from what the faults the signature is
+#: for do (the bundled chain4 -5 % k2 drop: 90 % of its windows under 11x); on most windows it means other
+#: data: another plant, other sensors or units, or a change far beyond the drifts it can estimate (a
+#: paper-uncoupled recording against the paper-coupled signature: every window over 60x, median 85x).
+FAR_RATIO = 30.0
+#: Share of the windows that must be that far (and the fewest windows) before the warning is given.
+FAR_SHARE, FAR_MIN_WINDOWS = 0.5, 5
+#: How the fit warning begins (``replay`` prints it on stderr, ``monitor`` as a warning event).
+FIT_WARNING = "this does not look like the plant the signature was learned on"
+
+
+def fit_warning(state: RunState) -> StreamEvent | None:
+    """The warning that the data do not look like the signature's plant, when most windows are far off."""
+    if state.windows < FAR_MIN_WINDOWS or state.far_windows <= FAR_SHARE * state.windows:
+        return None
+    typical = float(np.exp(state.log_ratio_sum / state.windows))
+    return StreamEvent("warning", state.t_last_ns,
+                       f"{FIT_WARNING}: the statistic was over {FAR_RATIO:g}x its threshold on {state.far_windows} "
+                       f"of {state.windows} windows (geometric mean {typical:.3g}x); check that the recording and "
+                       "the signature are of the same plant, sensors and units; drift estimates this far out "
+                       "mean little")
+
+
+def check_rate(recording: Any, signature: Any, *, file: str | None = None) -> None:
+    """Refuse a recording whose sample rate differs from the signature's (1 % apart or more)."""
+    from svfdi_stream.errors import SignatureError
+
+    period_ns = int(getattr(recording, "period_ns", 0) or 0)
+    want = float(signature.config.rate_hz)
+    if period_ns <= 0 or not want > 0:
+        return
+    got = 1e9 / period_ns
+    if abs(got - want) > 0.01 * want:
+        raise SignatureError(f"recorded at {got:.4g} Hz, but the signature was learned at {want:.4g} Hz: replay "
+                             f"it against a signature learned from {got:.4g} Hz data, or resample it",
+                             file=file or getattr(recording, "path", None))
 
 
 def _emit(event: AlarmEvent | StreamEvent, sinks: Sequence[Sink], state: RunState, on_event: Any) -> None:
@@ -102,9 +148,12 @@ def _emit(event: AlarmEvent | StreamEvent, sinks: Sequence[Sink], state: RunStat
 
 
 def finish_monitor(monitor: Any, sinks: Sequence[Sink], state: RunState, on_event: Any = None) -> None:
-    """Close out the monitor (alarms still raised) and pass its last events on."""
+    """Close out the monitor (alarms still raised) and pass its last events on, with the fit warning."""
     for event in monitor.finish() or ():
         _emit(event, sinks, state, on_event)
+    warning = fit_warning(state)
+    if warning is not None:
+        _emit(warning, sinks, state, on_event)
 
 
 def run_monitor(
@@ -140,6 +189,13 @@ def run_monitor(
             if pacer is not None:
                 pacer.wait_until(int(t_piece[-1]))
             update = monitor.update(y_piece, t_piece)
+            if len(update.windows):
+                w = update.windows
+                ratio = w.statistic / w.threshold
+                state.windows += len(w)
+                state.far_windows += int(np.count_nonzero(ratio > FAR_RATIO))
+                state.log_ratio_sum += float(np.sum(np.log(np.maximum(ratio[np.isfinite(ratio)], 1e-300))))
+                state.t_last_ns = int(w.t_ns[-1])
             for sink in sinks:
                 sink.on_samples(t_piece, y_piece)
                 if len(update.windows):
@@ -209,6 +265,7 @@ def replay_file(
         signature = Signature.load(signature)
     recording = Recording(path, topic=topic, field=field, channels=channels)
     signature.check_channels(recording.channels, file=str(path))
+    check_rate(recording, signature, file=str(path))
     apply_max_gap(recording, signature, max_gap_s)
     monitor = Monitor(signature)
 

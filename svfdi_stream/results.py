@@ -26,6 +26,27 @@ class Hypothesis:
         return {"parameter": self.parameter, "score": float(self.score), "drift": float(self.drift)}
 
 
+#: How every display names the drift estimate it shows: the one made when the alarm was raised, or the
+#: latest one (pooled over every window since the onset, so it moves while the alarm is raised).
+DRIFT_LABELS = {"raised": "at raise", "cleared": "latest", "latest": "latest"}
+
+
+def drift_text(drift: float) -> str:
+    """A relative drift for people: ``-5.0%``; ``out of range`` when it would put the parameter at or below
+    zero (a drift of -100 % or less, which no physical mass, spring or damper has) or is not a number.
+
+    >>> drift_text(-0.05), drift_text(-2.253)
+    ('-5.0%', 'out of range')
+    """
+    d = float(drift)
+    return f"{d:+.1%}" if np.isfinite(d) and d > -1.0 else "out of range"
+
+
+def hypothesis_text(h: Hypothesis, score_format: str = ".2f") -> str:
+    """``k2 -5.0% (score 0.96)``: one hypothesis as the sinks and the CLI print it."""
+    return f"{h.parameter} {drift_text(h.drift)} (score {h.score:{score_format}})"
+
+
 @dataclass(frozen=True)
 class AlarmEvent:
     """An alarm raised or cleared at window ``window`` (time ``t_ns``).

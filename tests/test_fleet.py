@@ -329,3 +329,17 @@ def test_file_that_kills_every_worker_is_reported_not_retried_forever(own_client
         {"recording": paths[0], "error": f"{paths[0]}: a worker died each time it replayed this recording"}]
     # tried once and again on each allowed worker death, then given up on (not a count of seconds)
     assert len(_markers(tmp_path / "m", "rec0.mcap")) == fleet.ALLOWED_FAILURES + 1
+
+
+def test_table_counts_only_files_it_replayed():
+    from svfdi_stream.commands.replay_many import format_table
+
+    ok = {"recording": "a.mcap", "samples": 10, "windows": 1, "first_alarm_s": None, "alarms": []}
+    alarm = {"isolation": [{"parameter": "k2", "score": 0.9, "drift": -0.052}], "isolation_at_raise": []}
+    cut = {**ok, "recording": "c.mcap", "alarms": [alarm], "error": "c.mcap: damaged after 10 samples"}
+    report = {"recordings": [ok, {"recording": "b.mcap", "error": "b.mcap: not an MCAP file"}, cut]}
+    table = format_table(report)
+    assert table.splitlines()[-1] == ("2 recording(s) replayed (1 stopped early by an error), "
+                                      "1 not replayed (error above)")
+    assert "k2 -5.2% (latest)" in table
+    assert format_table({"recordings": [ok]}).splitlines()[-1] == "1 recording(s) replayed"

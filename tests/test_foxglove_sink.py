@@ -177,7 +177,7 @@ def test_client_subscribes_and_receives_sigma_and_log(sink):
 
     logs = [m for _, m in client.messages[LOG_TOPIC]]
     assert logs[0].level == 3 and logs[0].name == "svfdi.monitor"  # WARNING
-    assert "alarm raised at window 49" in logs[0].message and "k2 -5.0%" in logs[0].message
+    assert "alarm raised at window 49" in logs[0].message and "best at raise: k2 -5.0%" in logs[0].message
     assert logs[0].timestamp.seconds == 1 and logs[0].timestamp.nanos == 490_000_000
     assert logs[1].name == "svfdi.input" and logs[1].message.startswith("gap: gap of")
 

@@ -206,9 +206,9 @@ def test_alarms_are_text_logs_with_levels_and_isolation(saved):
     assert [(w, lv) for w, lv, _ in logged] == [(70, "WARN"), (100, "INFO")]
     raised = logged[0][2]
     assert raised.startswith("ALARM raised at 130.0 s (window 70)")
-    assert "isolation: k2 -5.2% (score 0.81), k4 -1.1% (score 0.12), k1 +0.3% (score 0.05)" in raised
+    assert "isolation at raise: k2 -5.2% (score 0.81), k4 -1.1% (score 0.12), k1 +0.3% (score 0.05)" in raised
     assert "onset ≈ 128.0 s" in raised
-    assert logged[1][2].startswith("Alarm cleared at 160.0 s (window 100)")
+    assert logged[1][2].startswith("Alarm cleared at 160.0 s (window 100)") and "isolation latest: " in logged[1][2]
     stream = read_entity(path, ENTITY_STREAM_LOG, index="time")
     texts = [(lv[0], tx[0]) for lv, tx in zip(stream[f"/{ENTITY_STREAM_LOG}:TextLog:level"],
                                               stream[f"/{ENTITY_STREAM_LOG}:TextLog:text"], strict=True)
@@ -489,7 +489,7 @@ def test_replay_alarms_are_warn_text_logs_at_the_json_times(replayed):
         assert abs(at_s - alarm["raised_s"]) < 1.0
         assert text.startswith(f"ALARM raised at {alarm['raised_s']:.1f} s")
         best = alarm["isolation_at_raise"][0]
-        assert f"isolation: {best['parameter']} {best['drift']:+.1%}" in text
+        assert f"isolation at raise: {best['parameter']} {best['drift']:+.1%}" in text
     assert [a.t_ns for a in output.alarms if a.kind == "raised"] == [
         int(np.datetime64(t, "ns").astype(np.int64)) for t, _ in raised]
 

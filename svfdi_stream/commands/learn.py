@@ -167,6 +167,41 @@ def timing_text(sources: list[dict[str, Any]], nominal: list) -> str:
             f"{bridged} dropped samples were bridged)")
 
 
+#: A model mode further than this (relative) from every mode ERA finds in the nominal data: the model does
+#: not fit (chain4's four modes come out within 0.4 % from 30 min of its data; paper-coupled's against
+#: paper-uncoupled data are 17-28 % off).
+MODE_TOLERANCE = 0.03
+#: ERA runs on at most this much of the longest nominal segment (30 min of chain4: about 3 s).
+MODE_CHECK_S = 1800.0
+
+
+def model_mode_check(model: Any, nominal: list, rate_hz: float, columns: list[int]) -> tuple[str, str | None]:
+    """The model's modes against the modes ERA identifies in the nominal data: (a line, a warning or None)."""
+    import numpy as np
+
+    from svfdi_stream.errors import SvfdiError
+    from svfdi_stream.models import era
+
+    longest = max(nominal, key=len)[: int(MODE_CHECK_S * rate_hz), columns]
+    model_f = model.modes().frequency_hz
+    try:
+        data_f = era.identify(longest, 1.0 / rate_hz).frequency_hz
+    except SvfdiError as err:
+        return f"model {model.name}: its modes could not be checked against the data ({err})", None
+    if data_f.size == 0:
+        return f"model {model.name}: ERA finds no mode in the nominal data to check its modes against", None
+    nearest = data_f[np.argmin(np.abs(data_f[None, :] - model_f[:, None]), axis=1)]
+    off = nearest / model_f - 1.0
+    pairs = ", ".join(f"{m:.4g} Hz ({d:.4g}, {o:+.1%})" for m, d, o in zip(model_f, nearest, off, strict=True))
+    line = f"model {model.name}: its modes against the nearest ERA modes of the nominal data: {pairs}"
+    worst = float(np.max(np.abs(off)))
+    if worst <= MODE_TOLERANCE:
+        return line, None
+    return line, (f"the model {model.name} does not fit the data: its modes are up to {worst:.0%} off the modes "
+                  f"ERA finds in the nominal recordings (more than {MODE_TOLERANCE:.0%}); its fault directions "
+                  "will rank the wrong parameters: give --model the plant the data come from")
+
+
 def run(args: argparse.Namespace) -> int:
     from svfdi_stream.errors import ConfigError, DataError, SignatureError
     from svfdi_stream.detect.signature import DEFAULT_FALSE_ALARMS_PER_HOUR, Signature
@@ -247,4 +282,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"signature {args.output}: {len(nominal)} nominal segments, {sig.stats['windows']} windows "
           f"({sig.stats['effective_windows']:.0f} effective), channels {', '.join(channels)} at {rate_hz:g} Hz")
     print(sig.describe())
+    if model is not None:
+        line, warning = model_mode_check(model, nominal, rate_hz,
+                                         [i for i, c in enumerate(channels) if c not in args.condition])
+        print(line)
+        if warning:
+            print(f"svfdi learn: warning: {warning}", file=sys.stderr)
     return 0

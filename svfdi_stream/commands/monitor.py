@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from typing import Any
 
@@ -28,6 +29,7 @@ from svfdi_stream.commands.replay import (
     add_common_monitor_arguments,
     add_rerun_options,
     format_summary,
+    no_ranking_reason,
     output_targets,
     with_outputs,
 )
@@ -55,7 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 class _Printer:
     """Turns events into output lines (JSON lines or text) as they happen; tracks the open alarm."""
 
-    def __init__(self, json_lines: bool, text: bool, state: Any) -> None:
+    def __init__(self, json_lines: bool, text: bool, state: Any, no_ranking: str | None = None) -> None:
+        self.no_ranking = no_ranking
         self.json_lines = json_lines
         self.text = text
         self.state = state
@@ -66,7 +69,7 @@ class _Printer:
         return 0.0 if t0 is None else (int(t_ns) - int(t0)) / 1e9
 
     def __call__(self, event: Any) -> None:
-        from svfdi_stream.results import AlarmEvent
+        from svfdi_stream.results import DRIFT_LABELS, AlarmEvent, drift_text
 
         t_s = self._t_s(event.t_ns)
         if isinstance(event, AlarmEvent):
@@ -81,7 +84,12 @@ class _Printer:
                 self._open = None
             obj = {"event": f"alarm_{event.kind}", "t_s": t_s, "t_ns": int(event.t_ns), "window": int(event.window),
                    "threshold": float(event.threshold), "event_statistic": float(event.statistic), **alarm}
-            best = ", ".join(f"{h['parameter']} {h['drift']:+.1%}" for h in iso[:3]) or "no isolation"
+            if not iso and self.no_ranking:
+                obj["no_ranking"] = self.no_ranking
+            # the event's own estimate: made at the raise, or the latest one when the alarm clears
+            best = (f"{DRIFT_LABELS[event.kind]}: " + ", ".join(f"{h['parameter']} {drift_text(h['drift'])}"
+                                                               for h in iso[:3])) if iso else (
+                self.no_ranking or "no isolation")
             line = (f"{t_s:10.2f} s  alarm {event.kind} (window {event.window}, statistic "
                     f"{event.statistic:.3g}); {best}")
         else:
@@ -140,13 +148,21 @@ def _run(args: argparse.Namespace) -> int:
     signature = Signature.load(args.signature)
     name = "<stdin>" if args.source == "-" else args.source
 
+    def missing() -> bool:  # a followed file not created yet (a logger that has not started, or a typo)
+        return bool(args.follow) and args.source != "-" and not os.path.exists(args.source)
+
     def on_idle(seconds: float) -> None:
-        print(f"svfdi monitor: no new data for {seconds:.0f} s on {name}; still waiting (Ctrl-C to stop)",
+        what = f"{name} does not exist yet" if missing() else f"no new data for {seconds:.0f} s on {name}"
+        print(f"svfdi monitor: {what}; still waiting (Ctrl-C to stop)", file=sys.stderr, flush=True)
+
+    if missing():
+        print(f"svfdi monitor: {name} does not exist yet; waiting for it to be created (Ctrl-C to stop)",
               file=sys.stderr, flush=True)
 
     state = rp.RunState()
     last = [0]  # log time of the last sample seen
-    printer = _Printer(args.json_lines, not args.json, state)
+    args.no_ranking = no_ranking_reason(signature)  # said under each alarm without a ranking
+    printer = _Printer(args.json_lines, not args.json, state, args.no_ranking)
     sinks: list[Any] = []
     error: SvfdiError | None = None
     warning: str | None = None
@@ -166,6 +182,7 @@ def _run(args: argparse.Namespace) -> int:
                            err, None)
         try:
             signature.check_channels(recording.channels, file=recording.path)
+            rp.check_rate(recording, signature, file=recording.path)
             rp.apply_max_gap(recording, signature, args.max_gap)
         except ConfigError:
             raise
@@ -214,7 +231,7 @@ def _report(args: argparse.Namespace, summary: dict[str, Any], error: Any, warni
     elif args.json:
         print(json.dumps(summary), flush=True)
     else:
-        print(format_summary(summary), flush=True)
+        print(format_summary(summary, no_ranking=getattr(args, "no_ranking", None)), flush=True)
     if warning is not None:
         print(f"svfdi monitor: warning: {warning}", file=sys.stderr)
     if error is not None:

@@ -50,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recording", metavar="REC.mcap")
     add_common_monitor_arguments(parser)
     parser.add_argument("--realtime", action="store_true", help="pace the replay by the recording's clock")
-    parser.add_argument("--speed", type=float, default=1.0, metavar="X",
+    parser.add_argument("--speed", type=float, default=None, metavar="X",
                         help="with --realtime: play X times faster than real time (default 1)")
     add_rerun_options(parser)
 
@@ -70,8 +70,22 @@ def with_outputs(args: argparse.Namespace, temps: dict[str, str | None]) -> argp
                                  "rerun_name": Path(final).stem if final else None})
 
 
-def format_summary(summary: dict[str, Any]) -> str:
-    """A few human lines: samples, windows, and each alarm with its best hypotheses."""
+def no_ranking_reason(signature: Any) -> str | None:
+    """Why alarms of ``signature`` come without a parameter ranking, or None when they come with one."""
+    if signature.parameters:
+        return None
+    return ("no parameter ranking: the signature has no fault directions (learn it with --model PLANT or "
+            "--fault-recording PARAM=DRIFT:REC.mcap to rank parameters)")
+
+
+def format_summary(summary: dict[str, Any], *, no_ranking: str | None = None) -> str:
+    """A few human lines: samples, windows, and each alarm with its best hypotheses.
+
+    Each drift is labelled: ``latest`` (pooled over every window since the onset, at the end of the alarm or
+    of the run) and ``at raise`` (when the alarm was raised); ``no_ranking`` says why there is no ranking.
+    """
+    from svfdi_stream.results import drift_text
+
     bridged = summary.get("bridged_samples") or 0
     lines = [f"{summary.get('recording', '')}: {summary['samples']} samples"
              + (f" ({bridged} dropped ones bridged in {summary.get('bridged_intervals', 0)} intervals)" if bridged
@@ -83,8 +97,13 @@ def format_summary(summary: dict[str, Any]) -> str:
         lines.append(f"  alarm raised at {alarm['raised_s']:.1f} s{onset}, {cleared}; statistic "
                      f"{alarm['statistic']:.3g} x threshold")
         ranking = alarm.get("isolation") or []
+        at_raise = {h["parameter"]: h["drift"] for h in alarm.get("isolation_at_raise") or []}
         for h in ranking[:3]:
-            lines.append(f"    {h['parameter']:>6s}  drift {h['drift']:+.1%}  score {h['score']:.3g}")
+            then = f", {drift_text(at_raise[h['parameter']])} at raise" if h["parameter"] in at_raise else ""
+            lines.append(f"    {h['parameter']:>6s}  drift {drift_text(h['drift'])} latest{then}  "
+                         f"score {h['score']:.3g}")
+        if not ranking and not at_raise and no_ranking:
+            lines.append(f"    {no_ranking}")
         for c in (alarm.get("channels") or [])[:3]:
             lines.append(f"    {c['channel']:>10s}  shift {c['shift']:+.4g}  score {c['score']:.3g}")
     return "\n".join(lines)
@@ -97,6 +116,10 @@ def run(args: argparse.Namespace) -> int:
     from svfdi_stream.replay import replay_file
     from svfdi_stream.sinks.rerun import feature_label, sink_from_args
 
+    from svfdi_stream.cli import needs
+
+    needs("--speed", "--realtime", given=args.speed is not None, present=args.realtime)
+    args.speed = 1.0 if args.speed is None else args.speed
     if args.speed <= 0:
         raise ConfigError(f"--speed must be positive, got {args.speed}", field="--speed")
     inputs = {"REC.mcap": args.recording, "--signature": args.signature}
@@ -119,7 +142,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result.summary))
     else:
-        print(format_summary(result.summary))
+        print(format_summary(result.summary, no_ranking=no_ranking_reason(signature)))
+    from svfdi_stream.replay import FIT_WARNING
+
+    for event in result.events:
+        if getattr(event, "kind", None) == "warning" and event.message.startswith(FIT_WARNING):
+            print(f"svfdi replay: warning: {event.message}", file=sys.stderr)
     if result.error is not None:
         print(f"svfdi replay: error: {result.error}", file=sys.stderr)
         return 2

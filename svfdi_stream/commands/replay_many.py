@@ -30,10 +30,12 @@ def _first_alarm(entry: dict[str, Any]) -> str:
 
 
 def _top_isolation(entry: dict[str, Any]) -> str:
+    from svfdi_stream.results import drift_text
+
     for alarm in entry.get("alarms") or ():
         ranking = alarm.get("isolation") or alarm.get("isolation_at_raise") or []
         if ranking:
-            return f"{ranking[0]['parameter']} {ranking[0]['drift']:+.1%}"
+            return f"{ranking[0]['parameter']} {drift_text(ranking[0]['drift'])} (latest)"
     return "-"
 
 
@@ -52,8 +54,11 @@ def format_table(report: dict[str, Any]) -> str:
         if "error" in e:
             line += f"  (stopped early: {e['error']})"
         lines.append(line)
-    n_failed = sum("error" in e for e in entries)
-    tail = f"{len(entries)} recording(s) replayed, {n_failed} with errors"
+    replayed = [e for e in entries if "samples" in e]
+    stopped = sum("error" in e for e in replayed)
+    tail = f"{len(replayed)} recording(s) replayed" + (f" ({stopped} stopped early by an error)" if stopped else "")
+    if len(replayed) < len(entries):
+        tail += f", {len(entries) - len(replayed)} not replayed (error above)"
     if report.get("interrupted"):
         tail += f"; interrupted, {len(report['unfinished'])} not finished"
     lines.append(tail)

@@ -36,7 +36,7 @@ import numpy as np
 from svfdi_stream import __version__
 from svfdi_stream.errors import ConfigError, RecordingError
 from svfdi_stream.io.schema import ALARM, STREAM_EVENT, WINDOW, message_class, schema_data, timestamp
-from svfdi_stream.results import AlarmEvent, Hypothesis, StreamEvent, WindowBatch
+from svfdi_stream.results import DRIFT_LABELS, AlarmEvent, Hypothesis, StreamEvent, WindowBatch, hypothesis_text
 
 WINDOWS_TOPIC = "/svfdi/windows"
 ALARMS_TOPIC = "/svfdi/alarms"
@@ -69,11 +69,10 @@ def _log_time(t_ns: int) -> int:
     return max(int(t_ns), 0)
 
 
-def _describe_isolation(hyps: Sequence[Hypothesis], top: int = 3) -> str:
+def _describe_isolation(hyps: Sequence[Hypothesis], kind: str, top: int = 3) -> str:
     if not hyps:
         return "no isolation"
-    parts = [f"{h.parameter} {h.drift:+.1%} (score {h.score:.2f})" for h in hyps[:top]]
-    return "most likely " + ", then ".join(parts)
+    return f"most likely ({DRIFT_LABELS[kind]}) " + ", then ".join(hypothesis_text(h) for h in hyps[:top])
 
 
 class _Finisher:
@@ -212,11 +211,11 @@ class OutputRecording:
             if event.kind == "raised":
                 level = self._LogLevel.Warning
                 text = (f"alarm raised at window {event.window}: statistic {event.statistic:.4g} > threshold "
-                        f"{event.threshold:.4g}; {_describe_isolation(event.isolation)}")
+                        f"{event.threshold:.4g}; {_describe_isolation(event.isolation, event.kind)}")
             else:
                 level = self._LogLevel.Info
                 text = (f"alarm cleared at window {event.window}: statistic {event.statistic:.4g} <= threshold "
-                        f"{event.threshold:.4g}; {_describe_isolation(event.isolation)}")
+                        f"{event.threshold:.4g}; {_describe_isolation(event.isolation, event.kind)}")
             self._log(lt, sec, nsec, level, text, "svfdi.monitor")
         else:
             msg = self._Event(kind=event.kind, t_ns=int(event.t_ns), message=event.message)

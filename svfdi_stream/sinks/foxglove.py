@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from svfdi_stream.errors import ConfigError, SvfdiError
-from svfdi_stream.results import AlarmEvent, Hypothesis, StreamEvent, WindowBatch
+from svfdi_stream.results import DRIFT_LABELS, AlarmEvent, Hypothesis, StreamEvent, WindowBatch, hypothesis_text
 
 WINDOWS_TOPIC = "/svfdi/windows"
 LOG_TOPIC = "/svfdi/log"
@@ -62,10 +62,11 @@ def _num(v: float) -> float | None:
     return v if math.isfinite(v) else None  # JSON has no NaN
 
 
-def describe_isolation(hyps: Sequence[Hypothesis], top: int = 3) -> str:
+def describe_isolation(hyps: Sequence[Hypothesis], top: int = 3, *, kind: str = "latest") -> str:
+    """``best at raise: k2 -5.0% (score 0.962), ...`` (the drift estimate labelled by when it was made)."""
     if not hyps:
         return "no isolation hypothesis"
-    return "best: " + ", ".join(f"{h.parameter} {h.drift:+.1%} (score {h.score:.3g})" for h in hyps[:top])
+    return f"best {DRIFT_LABELS[kind]}: " + ", ".join(hypothesis_text(h, ".3g") for h in hyps[:top])
 
 
 def alarm_text(event: AlarmEvent) -> str:
@@ -75,7 +76,7 @@ def alarm_text(event: AlarmEvent) -> str:
     else:
         rel = "<="
     return (f"alarm {event.kind} at window {event.window}: statistic {event.statistic:.4g} {rel} threshold "
-            f"{event.threshold:.4g}; {describe_isolation(event.isolation)}")
+            f"{event.threshold:.4g}; {describe_isolation(event.isolation, kind=event.kind)}")
 
 
 class FoxgloveSink:

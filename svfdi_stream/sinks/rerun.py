@@ -51,7 +51,7 @@ from svfdi_stream.sinks.rerun_viewer import (
     wait_for_port,
     web_viewer_url,
 )
-from svfdi_stream.results import AlarmEvent, StreamEvent, WindowBatch
+from svfdi_stream.results import DRIFT_LABELS, AlarmEvent, StreamEvent, WindowBatch, hypothesis_text
 
 Mode = Literal["save", "spawn", "serve", "connect"]
 MODES: tuple[str, ...] = ("save", "spawn", "serve", "connect")
@@ -133,7 +133,7 @@ def _format_isolation(isolation: Sequence, top: int = 4) -> str:
     """The best ``top`` hypotheses, best first (the bar chart shows every parameter's score)."""
     if not isolation:
         return "no hypothesis"
-    text = ", ".join(f"{h.parameter} {h.drift:+.1%} (score {h.score:.2f})" for h in isolation[:top])
+    text = ", ".join(hypothesis_text(h) for h in isolation[:top])
     return text + (f", … {len(isolation) - top} more" if len(isolation) > top else "")
 
 
@@ -448,11 +448,13 @@ class RerunSink:
             onset = "" if event.onset_ns is None else f"; onset ≈ {(event.onset_ns - t0) / 1e9:.1f} s"
             if event.kind == "raised":
                 text = (f"ALARM raised at {at:.1f} s (window {event.window}): statistic {event.statistic:.3g} "
-                        f"> threshold {event.threshold:.3g}{onset}; isolation: {_format_isolation(event.isolation)}")
+                        f"> threshold {event.threshold:.3g}{onset}; isolation {DRIFT_LABELS[event.kind]}: "
+                        f"{_format_isolation(event.isolation)}")
                 level = rr.TextLogLevel.WARN
             else:
                 text = (f"Alarm cleared at {at:.1f} s (window {event.window}): statistic {event.statistic:.3g} "
-                        f"≤ threshold {event.threshold:.3g}{onset}; isolation: {_format_isolation(event.isolation)}")
+                        f"≤ threshold {event.threshold:.3g}{onset}; isolation {DRIFT_LABELS[event.kind]}: "
+                        f"{_format_isolation(event.isolation)}")
                 level = rr.TextLogLevel.INFO
             entity = ENTITY_ALARM_LOG
         else:
