@@ -29,6 +29,17 @@ COMMANDS: dict[str, str] = {
 }
 
 
+def needs(option: str, needed: str, *, given: bool, present: bool) -> None:
+    """Refuse ``option`` when it is ``given`` without ``needed`` (``present``): it would be ignored silently.
+
+    >>> needs("--speed", "--realtime", given=True, present=True)
+    """
+    if given and not present:
+        from svfdi_stream.errors import ConfigError
+
+        raise ConfigError(f"{option} works only with {needed}: add {needed}, or leave {option} out", field=option)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2
         self.exit(2, f"{self.prog}: error: {message}\n")

@@ -42,9 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realtime", action="store_true",
                         help="act as a live logger: write each message when its samples are due by the wall clock "
                         "and flush a chunk every --flush-s seconds (Ctrl-C / SIGTERM finish the file)")
-    parser.add_argument("--speed", type=float, default=1.0, metavar="X",
+    parser.add_argument("--speed", type=float, default=None, metavar="X",
                         help="with --realtime: X times faster than real time (default 1)")
-    parser.add_argument("--flush-s", type=float, default=1.0, metavar="S",
+    parser.add_argument("--flush-s", type=float, default=None, metavar="S",
                         help="with --realtime: seconds of recording per flushed chunk (default 1)")
 
 
@@ -89,6 +89,14 @@ def run(args: argparse.Namespace) -> int:
 
     if args.output == "-" and args.json:
         raise ConfigError("with -o - the recording goes to stdout: --json cannot go there too", field="--json")
+    from svfdi_stream.cli import needs
+
+    needs("--speed", "--realtime", given=args.speed is not None, present=args.realtime)
+    needs("--flush-s", "--realtime", given=args.flush_s is not None, present=args.realtime)
+    needs("--impulse-period", "--excitation impulse", given=args.impulse_period is not None,
+          present=args.excitation == "impulse")
+    args.speed = 1.0 if args.speed is None else args.speed
+    args.flush_s = 1.0 if args.flush_s is None else args.flush_s
     if not (args.speed > 0 and args.flush_s > 0):
         raise ConfigError("--speed and --flush-s must be positive", field="--speed" if args.speed <= 0 else "--flush-s")
     # a live logger writes its file in place (a follower reads it as it grows); otherwise a temporary
