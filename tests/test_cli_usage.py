@@ -42,7 +42,8 @@ def test_speed_with_realtime_is_accepted(tmp_path, capsys):
 
 def test_following_a_missing_file_says_it_is_missing_and_waits(tmp_path, capsys):
     missing = tmp_path / "lve.mcap"  # a typo of live.mcap
-    assert main(["monitor", str(missing), "--follow", "--signature", str(SIG), "--idle-timeout", "1"]) == 2
+    # the notice comes after each 10 s of waiting (a logger started at the same time creates it before that)
+    assert main(["monitor", str(missing), "--follow", "--signature", str(SIG), "--idle-timeout", "11"]) == 2
     err = capsys.readouterr().err.splitlines()
-    assert err[0] == f"svfdi monitor: {missing} does not exist yet; waiting for it to be created (Ctrl-C to stop)"
-    assert "no file appeared in 1 second" in err[-1]
+    assert err[0] == f"svfdi monitor: {missing} does not exist yet; still waiting (Ctrl-C to stop)"
+    assert "no file appeared in 11 seconds" in err[-1]

@@ -148,16 +148,12 @@ def _run(args: argparse.Namespace) -> int:
     signature = Signature.load(args.signature)
     name = "<stdin>" if args.source == "-" else args.source
 
-    def missing() -> bool:  # a followed file not created yet (a logger that has not started, or a typo)
+    def missing() -> bool:  # a followed file not created yet (a logger not started yet, or a mistyped name)
         return bool(args.follow) and args.source != "-" and not os.path.exists(args.source)
 
     def on_idle(seconds: float) -> None:
         what = f"{name} does not exist yet" if missing() else f"no new data for {seconds:.0f} s on {name}"
         print(f"svfdi monitor: {what}; still waiting (Ctrl-C to stop)", file=sys.stderr, flush=True)
-
-    if missing():
-        print(f"svfdi monitor: {name} does not exist yet; waiting for it to be created (Ctrl-C to stop)",
-              file=sys.stderr, flush=True)
 
     state = rp.RunState()
     last = [0]  # log time of the last sample seen
