@@ -102,9 +102,9 @@ class RunState:
 
 
 #: A window whose statistic is this many times its threshold is far from what the faults the signature is
-#: for do (the bundled chain4 -5 % k2 drop: 90 % of its windows under 11x); on most windows it means other
-#: data: another plant, other sensors or units, or a change far beyond the drifts it can estimate (a
-#: paper-uncoupled recording against the paper-coupled signature: every window over 60x, median 85x).
+#: for do (the bundled chain4 -5 % k2 drop: 90 % of its windows under 12x, none over 15x); on most windows
+#: it means other data: another plant, other sensors or units, or a change far beyond the drifts it can
+#: estimate (a paper-uncoupled recording against the paper-coupled signature: 90 % over 50x, median 92x).
 FAR_RATIO = 30.0
 #: Share of the windows that must be that far (and the fewest windows) before the warning is given.
 FAR_SHARE, FAR_MIN_WINDOWS = 0.5, 5
