@@ -343,3 +343,21 @@ def test_table_counts_only_files_it_replayed():
                                       "1 not replayed (error above)")
     assert "k2 -5.2% (latest)" in table
     assert format_table({"recordings": [ok]}).splitlines()[-1] == "1 recording(s) replayed"
+
+
+def test_interrupt_reports_outputs_finished_after_it(threads, tmp_path):
+    """A task that completes (its output in place) after Ctrl-C stopped the gathering is not called unfinished."""
+    paths = _specs(tmp_path / "recs", [0.0, 1.0])
+
+    def on_result(entry):
+        time.sleep(3.0)  # meanwhile rec1 finishes and renames its output; its result is never gathered
+        raise KeyboardInterrupt
+
+    report = fleet.replay_many(paths, {"sig": 1}, scheduler=threads, outdir=tmp_path / "out", replay=fake_replay,
+                               on_result=on_result)
+    assert report["interrupted"] is True
+    assert [e["recording"] for e in report["recordings"]] == paths[:1]
+    assert report["unfinished"] == []
+    assert report["finished_unreported"] == [{"recording": paths[1],
+                                              "output": str(tmp_path / "out" / "rec1.replay.mcap")}]
+    assert (tmp_path / "out" / "rec1.replay.mcap").read_text() == "finished"

@@ -162,9 +162,8 @@ def timing_text(sources: list[dict[str, Any]], nominal: list) -> str:
     period = sources[0]["period_s"] if sources else 0.0
     gaps = sum(e.get("gaps", 0) for e in sources)
     bridged = sum(e.get("bridged_samples", 0) for e in sources)
-    return (f"the longest gap-free stretch is {longest} samples ({longest * period:g} s at {period:g} s per "
-            f"sample; {gaps} gaps over the --max-gap of {sources[0]['max_gap_s']:g} s split the data, "
-            f"{bridged} dropped samples were bridged)")
+    return (f"the recordings hold at most {longest} samples ({longest * period:g} s) without a gap over the "
+            f"--max-gap of {sources[0]['max_gap_s']:g} s ({gaps} such gaps; {bridged} dropped samples bridged)")
 
 
 #: A model mode further than this (relative) from every mode ERA finds in the nominal data: the model does
@@ -203,8 +202,8 @@ def model_mode_check(model: Any, nominal: list, rate_hz: float, columns: list[in
 
 
 def run(args: argparse.Namespace) -> int:
-    from svfdi_stream.errors import ConfigError, DataError, SignatureError
     from svfdi_stream.detect.signature import DEFAULT_FALSE_ALARMS_PER_HOUR, Signature
+    from svfdi_stream.errors import ConfigError, DataError
 
     for name in ("decimate", "rows", "cols", "rank", "hop"):
         v = getattr(args, name)

@@ -33,9 +33,10 @@ def _top_isolation(entry: dict[str, Any]) -> str:
     from svfdi_stream.results import drift_text
 
     for alarm in entry.get("alarms") or ():
-        ranking = alarm.get("isolation") or alarm.get("isolation_at_raise") or []
-        if ranking:
-            return f"{ranking[0]['parameter']} {drift_text(ranking[0]['drift'])} (latest)"
+        for key, label in (("isolation", "latest"), ("isolation_at_raise", "at raise")):
+            ranking = alarm.get(key) or []
+            if ranking:
+                return f"{ranking[0]['parameter']} {drift_text(ranking[0]['drift'])} ({label})"
     return "-"
 
 
@@ -61,6 +62,9 @@ def format_table(report: dict[str, Any]) -> str:
         tail += f", {len(entries) - len(replayed)} not replayed (error above)"
     if report.get("interrupted"):
         tail += f"; interrupted, {len(report['unfinished'])} not finished"
+        if report.get("finished_unreported"):
+            tail += (f", {len(report['finished_unreported'])} finished without their summary: "
+                     + ", ".join(e["output"] for e in report["finished_unreported"]))
     lines.append(tail)
     return "\n".join(lines)
 
