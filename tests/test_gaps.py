@@ -165,3 +165,33 @@ def test_replay_of_a_recording_too_gappy_for_the_window_says_so(tmp_path, capsys
     doc = json.loads(capsys.readouterr().out)
     assert doc["windows"] == 0 and doc["gaps"] == 19
     assert "at most 20 s without a gap" in doc["note"] and "needs 43 s" in doc["note"]
+
+
+def test_monitor_over_a_gappy_logger_is_the_same_in_any_blocks(tmp_path):
+    """Bridged drops and long gaps (windows restart) give the same windows and alarms for any block size."""
+    from svfdi_stream.detect.monitor import Monitor
+    from svfdi_stream.detect.signature import Signature
+    from svfdi_stream.models.process import simulate_process
+
+    run = simulate_process(seed=8, duration_s=1200)
+    path = tmp_path / "p.mcap"
+    write_recording(path, run.t_ns, run.y, run.channels, encoding="ros2-array")
+    sig = Signature.learn([run.y[:400]], rate_hz=1.0, channels=run.channels)
+    limit = max_gap_limit(Recording(path).period_ns, sig.config.window_s)
+    outs = []
+    for bs in (5, 8192):
+        rec = Recording(path, max_gap_s=limit)
+        mon = Monitor(sig)
+        stats, times, events = [], [], []
+        for item in rec.blocks(block_size=bs):
+            if isinstance(item, SampleBlock):
+                up = mon.update(item.y, item.t_ns)
+                stats.append(up.windows.statistic)
+                times.append(up.windows.t_ns)
+                events += [(e.kind, e.t_ns) for e in up.events]
+            elif item.kind == "gap":
+                mon.reset()
+        assert rec.gaps >= 2 and rec.bridged_samples > 0
+        outs.append((np.concatenate(times), np.concatenate(stats), events))
+    assert np.array_equal(outs[0][0], outs[1][0]) and outs[0][2] == outs[1][2]
+    np.testing.assert_allclose(outs[0][1], outs[1][1], rtol=1e-9)
