@@ -5,6 +5,8 @@
   ``WindowSVD``); NaN/inf make NaN windows, not errors.
 - ``features``: per-window features (the paper's normalised singular values from ``WindowSVD``; the
   subspace tilt of a CVA-weighted correlation Hankel from the engine's sliding lag products).
+- ``process``: the process-plant feature (T² and SPE of Hankel-stacked standardised samples against a
+  nominal PCA model) and the channels an alarm names.
 - ``autoconfig``: the Hankel configuration chosen from nominal data, with its reason.
 - ``signature``: the learned nominal signature (statistics, calibrated thresholds, fault directions) and
   its versioned JSON file.
