@@ -314,15 +314,21 @@ def test_left_vectors_on_the_dense_path():
 
 
 def test_tracker_still_carries_the_easy_signal():
-    # the well separated bench signal stays on the tracked path (counts, not timings)
+    # the well separated bench signal stays on the tracked path where that is cheaper than a dense solve
+    # (pL = 96: a dense solve costs about 2.4 steps), and goes dense where it is not (pL = 30: about 0.75)
+    # -- counts, not timings; the values are checked on both paths
     from svfdi_stream.engine.bench import workload_signal
 
-    p, L, K, r = 3, 10, 100, 6
-    y = workload_signal(2500, p, r, seed=4)
-    eng = WindowSVD(channels=p, rows=L, cols=K, rank=r)
-    got = eng.update(y)
-    assert max_rel_err(got, reference(y, L, K, r)) <= TOL
-    assert eng.state.fallbacks <= 0.02 * eng.state.windows
+    for (p, L, K, r), tracked in (((3, 32, 128, 8), True), ((3, 10, 100, 6), False)):
+        y = workload_signal(1800, p, r, seed=4)
+        eng = WindowSVD(channels=p, rows=L, cols=K, rank=r)
+        got = eng.update(y)
+        assert max_rel_err(got, reference(y, L, K, r)) <= TOL
+        st = eng.state
+        if tracked:
+            assert st.fallbacks <= 0.05 * st.windows
+        else:
+            assert st.dense >= 0.5 * st.windows
 
 
 @pytest.mark.parametrize("n", [1, 2, 7, 30, 61])
@@ -357,3 +363,18 @@ def test_dense_gram_eigenvalues_and_their_bound(n):
         U = np.empty((n, k))
         d2 = _dense.gram_top_vectors(G, k, fro, got, U)
         assert np.all(np.abs(got - want) <= d2)
+
+
+def test_memory_is_quadratic_in_the_hankel_rows_and_linear_in_the_window():
+    def nbytes(p, L, K, r):
+        return WindowSVD(channels=p, rows=L, cols=K, rank=r).nbytes
+
+    base = nbytes(3, 10, 100, 6)
+    n2 = (3 * 10) ** 2
+    assert base <= 8 * (6 * n2 + 2 * (10 + 100) * 3) + 4096
+    # K x 10: only the ring grows, by 2 p samples per column
+    assert nbytes(3, 10, 1000, 6) - base == 8 * 2 * 3 * 900
+    eng = WindowSVD(channels=3, rows=10, cols=100, rank=6)
+    before = eng.nbytes
+    eng.update(np.random.default_rng(0).standard_normal((5000, 3)))
+    assert eng.nbytes == before
