@@ -1,10 +1,11 @@
 """Fleet replay on local Dask clusters (loopback only), written so that no test depends on how long a worker
 takes to start on a loaded machine.
 
-- What needs no worker processes (report order, bad files, retries of exceptions) runs on a threaded cluster,
-  where a worker is ready the moment the cluster is.
-- What needs processes but kills none (real replays, worker settings) shares one process cluster, started
-  once for the module and ready when its workers have answered.
+- What kills no worker (report order, bad files, retries of exceptions, real replays, worker settings)
+  shares one process cluster, started once for the module and ready when its workers have answered; no
+  test kills its workers, so none waits for a restart. (A threaded cluster in the pytest process was tried
+  for the tests that need no processes: in a full-suite run with two suites at once it hung once and failed
+  once, so they run on the process cluster, as they did before.)
 - Every test that kills workers starts a cluster of its own, so no test waits for the workers another test
   killed to come back; where a test needs its own killed workers back, it waits for them as long as they take
   (the scheduler holds the task until a worker is there), and no assertion is a wall-clock limit on that.
@@ -26,8 +27,6 @@ from types import SimpleNamespace
 import pytest
 
 pytest.importorskip("distributed")
-
-from distributed import Client, LocalCluster  # noqa: E402
 
 from svfdi_stream import fleet  # noqa: E402
 from svfdi_stream.errors import ConfigError, RecordingError  # noqa: E402
@@ -77,20 +76,17 @@ def _ready(client, n: int) -> None:
 
 
 @pytest.fixture(scope="module")
-def threads():
-    """A threaded cluster (2 workers of one thread): for tests that kill nothing and need no processes."""
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1",
-                      dashboard_address=None) as cluster, Client(cluster, set_as_default=False) as client:
-        _ready(client, 2)
-        yield cluster.scheduler_address
-
-
-@pytest.fixture(scope="module")
 def client():
-    """One process cluster for the module's tests that need worker processes but kill none of them."""
+    """One process cluster for the module's tests that kill none of its workers."""
     with fleet.connect(workers=2) as c:
         _ready(c, 2)
         yield c
+
+
+@pytest.fixture()
+def shared(client):
+    """The address of the module's process cluster (see :func:`client`)."""
+    return client.scheduler.address
 
 
 @pytest.fixture()
@@ -126,9 +122,9 @@ def test_output_names_unique_for_same_basenames(tmp_path):
         "rec2.replay.mcap", "a__rec-2.replay.mcap"]
 
 
-def test_report_in_input_order_with_outputs(threads, tmp_path):
+def test_report_in_input_order_with_outputs(shared, tmp_path):
     paths = _specs(tmp_path / "one", [0.3, 0.0, 0.1]) + _specs(tmp_path / "two", [0.0])
-    report = fleet.replay_many(paths, {"sig": 1}, scheduler=threads, outdir=tmp_path / "out", replay=fake_replay)
+    report = fleet.replay_many(paths, {"sig": 1}, scheduler=shared, outdir=tmp_path / "out", replay=fake_replay)
     expected = [_expected(p) for p in paths]
     outs = fleet.output_names(paths, tmp_path / "out")
     assert report == {"recordings": [{**e, "output": o} for e, o in zip(expected, outs, strict=True)]}
@@ -136,12 +132,12 @@ def test_report_in_input_order_with_outputs(threads, tmp_path):
     assert sorted(os.listdir(tmp_path / "out")) == sorted(os.path.basename(o) for o in outs)
 
 
-def test_bad_recording_reported_others_finish(threads, tmp_path):
+def test_bad_recording_reported_others_finish(shared, tmp_path):
     paths = _specs(tmp_path, [0.0, 0.0])
     bad = tmp_path / "bad.mcap"
     bad.write_text("not json")
     report = fleet.replay_many([paths[0], str(bad), str(tmp_path / "missing.mcap"), paths[1]], {"sig": 1},
-                               scheduler=threads, replay=fake_replay)
+                               scheduler=shared, replay=fake_replay)
     entries = report["recordings"]
     assert [e["recording"] for e in entries] == [paths[0], str(bad), str(tmp_path / "missing.mcap"), paths[1]]
     assert entries[1] == {"recording": str(bad), "error": f"{bad}: not a recording"}
@@ -150,16 +146,16 @@ def test_bad_recording_reported_others_finish(threads, tmp_path):
     assert fleet.failed(report) == entries[1:3]
 
 
-def test_unexpected_exception_retried_then_reported(threads, tmp_path):
+def test_unexpected_exception_retried_then_reported(shared, tmp_path):
     paths = _specs(tmp_path / "recs", [0.0])
     flaky = functools.partial(fake_replay, marker_dir=str(tmp_path / "m1"), attempts_to_fail=1)
     (tmp_path / "m1").mkdir()
-    ok = fleet.replay_many(paths, {"sig": 1}, scheduler=threads, replay=flaky, retries=1)
+    ok = fleet.replay_many(paths, {"sig": 1}, scheduler=shared, replay=flaky, retries=1)
     assert "error" not in ok["recordings"][0] and len(_markers(tmp_path / "m1", "rec0.mcap")) == 2
 
     broken = functools.partial(fake_replay, marker_dir=str(tmp_path / "m2"), attempts_to_fail=5)
     (tmp_path / "m2").mkdir()
-    failed = fleet.replay_many(paths, {"sig": 1}, scheduler=threads, replay=broken, retries=1)
+    failed = fleet.replay_many(paths, {"sig": 1}, scheduler=shared, replay=broken, retries=1)
     assert failed["recordings"] == [{"recording": paths[0], "error": f"{paths[0]}: RuntimeError: transient failure"}]
     assert len(_markers(tmp_path / "m2", "rec0.mcap")) == 2
 
@@ -345,7 +341,7 @@ def test_table_counts_only_files_it_replayed():
     assert format_table({"recordings": [ok]}).splitlines()[-1] == "1 recording(s) replayed"
 
 
-def test_interrupt_reports_outputs_finished_after_it(threads, tmp_path):
+def test_interrupt_reports_outputs_finished_after_it(shared, tmp_path):
     """A task that completes (its output in place) after Ctrl-C stopped the gathering is not called unfinished."""
     paths = _specs(tmp_path / "recs", [0.0, 1.0])
 
@@ -353,7 +349,7 @@ def test_interrupt_reports_outputs_finished_after_it(threads, tmp_path):
         time.sleep(3.0)  # meanwhile rec1 finishes and renames its output; its result is never gathered
         raise KeyboardInterrupt
 
-    report = fleet.replay_many(paths, {"sig": 1}, scheduler=threads, outdir=tmp_path / "out", replay=fake_replay,
+    report = fleet.replay_many(paths, {"sig": 1}, scheduler=shared, outdir=tmp_path / "out", replay=fake_replay,
                                on_result=on_result)
     assert report["interrupted"] is True
     assert [e["recording"] for e in report["recordings"]] == paths[:1]
