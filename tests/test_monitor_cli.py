@@ -201,6 +201,10 @@ def test_logger_stopped_mid_record_is_waited_for_then_idle_timeout(case, tmp_pat
     rec = tmp_path / "live.mcap"
     logger = start_logger(tmp_path, rec, npz=case["npz"], cut_after=30, cut_mode="hang", sleep_s=0.0)
     try:
+        # readiness, not a race: a loaded machine can take over 1 s (the idle timeout) to start the logger
+        deadline = time.monotonic() + 600
+        while not rec.exists() and logger.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
         rc, stdout, stderr = monitor_here([str(rec), "--signature", case["sig"], "--follow", "--idle-timeout", "1"],
                                           capsys, monkeypatch)
     finally:
