@@ -374,6 +374,29 @@ def _exact_window(ring, Nr, t, p, L, K, m, Q, sig_out):
 
 
 @njit(**JIT)
+def _rebuild_window(ring, Nr, t, s, p, L, K, hist, nrm, G, ist, fst):
+    """Exact lag products and G of the window ending at t (round-off of the sliding sums reset).
+
+    Returns (trace G, ‖G‖_F²)."""
+    _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm)
+    ist[I_REBUILDS] += 1
+    ist[I_SINCE] = 0
+    fst[F_MASS_G] = 0.0
+    ist[I_G_T] = -1
+    _gram_at(hist, s, p, L, G, ist, t)
+    return _gram_stats(hist, nrm, s, p, L)
+
+
+@njit(**JIT)
+def _go_dense(ist, longer):
+    """Dense windows from the next one on, for a stretch that doubles (``longer``) or starts over."""
+    b_len = min(max(2 * ist[I_BACKOFF], BACKOFF0), BACKOFF_MAX) if longer else BACKOFF0
+    ist[I_BACKOFF] = b_len
+    ist[I_UNTIL] = b_len
+    ist[I_MODE] = 1
+
+
+@njit(**JIT)
 def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig):
     """σ_1..σ_r of the window from the dense eigen-solve of the maintained G (``_dense``), into sig.
 
@@ -649,13 +672,7 @@ def update_kernel(
                     _gram_at(hist, s, p, L, G, ist, t)
                     have_g = True
                 if err_round > 0.25 * tol:  # round-off of the sliding sums dominates: rebuild them
-                    _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm)
-                    ist[I_REBUILDS] += 1
-                    ist[I_SINCE] = 0
-                    fst[F_MASS_G] = 0.0
-                    tr_g, fro2 = _gram_stats(hist, nrm, s, p, L)
-                    ist[I_G_T] = -1
-                    _gram_at(hist, s, p, L, G, ist, t)
+                    tr_g, fro2 = _rebuild_window(ring, Nr, t, s, p, L, K, hist, nrm, G, ist, fst)
                     _refresh_products(G, Q, Z, A, S)
                     fst[F_MASS_Z] = 0.0
                 elif n >= 2 * m and _expand_step(
@@ -681,24 +698,14 @@ def update_kernel(
             ist[I_BLK_STEPS] += ist[I_ITERS] - iters0
             if ist[I_BLK_WIN] >= COST_BLOCK:
                 if ist[I_BLK_STEPS] > steps_dense * ist[I_BLK_WIN]:  # certified, but dearer than dense
-                    b_len = min(max(2 * ist[I_BACKOFF], BACKOFF0), BACKOFF_MAX)
-                    ist[I_BACKOFF] = b_len
-                    ist[I_UNTIL] = b_len
-                    ist[I_MODE] = 1
+                    _go_dense(ist, True)
                     ist[I_HAVE_Q] = 0
                 ist[I_BLK_WIN] = 0
                 ist[I_BLK_STEPS] = 0
         else:
             # ---- dense: eigenvalues of the maintained G, certified without any gap condition ----
             if tracking:  # the tracker failed on this window: dense for a while, longer if it keeps failing
-                b_len = ist[I_BACKOFF]
-                if ist[I_TRACK_RUN] < TRACK_OK:
-                    b_len = min(max(2 * b_len, BACKOFF0), BACKOFF_MAX)
-                else:
-                    b_len = BACKOFF0
-                ist[I_BACKOFF] = b_len
-                ist[I_UNTIL] = b_len
-                ist[I_MODE] = 1
+                _go_dense(ist, ist[I_TRACK_RUN] < TRACK_OK)
             restart = ist[I_MODE] == 0 or ist[I_UNTIL] <= 0  # (re)start the tracker from this window
             vec = restart or want_vec
             if not have_g:
@@ -706,13 +713,7 @@ def update_kernel(
             e_g = 2.0 * EPS * fst[F_MASS_G] + 2.0 * n * EPS * np.sqrt(max(fro2, 0.0))
             ok = _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig)
             if not ok and fst[F_MASS_G] > 0.0:  # maybe the round-off of the sliding sums: rebuild and retry
-                _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm)
-                ist[I_REBUILDS] += 1
-                ist[I_SINCE] = 0
-                fst[F_MASS_G] = 0.0
-                tr_g, fro2 = _gram_stats(hist, nrm, s, p, L)
-                ist[I_G_T] = -1
-                _gram_at(hist, s, p, L, G, ist, t)
+                tr_g, fro2 = _rebuild_window(ring, Nr, t, s, p, L, K, hist, nrm, G, ist, fst)
                 e_g = 2.0 * n * EPS * np.sqrt(max(fro2, 0.0))
                 ok = _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig)
             ist[I_FALLBACKS] += 1
