@@ -54,7 +54,7 @@ from svfdi_stream.engine.lag_products import (
     sliding_correlation_hankels,
 )
 from svfdi_stream.engine.window_svd import WindowSVD
-from svfdi_stream.errors import ConfigError, DataError
+from svfdi_stream.errors import ConfigError, DataError, SvfdiError
 
 __all__ = ["Decimator", "SubspaceReference", "SingularValueFeature", "SubspaceFeature", "anti_alias_sos",
            "fit_subspace_reference", "correlation_hankel"]
@@ -278,7 +278,8 @@ class SubspaceFeature(Windowed):
         got = sliding_correlation_hankels(x, count, n_new, self._Qb, self.rows, self.cols, self.hop,
                                           self.refresh, H)
         if got != n:  # the kernel and the windowing count windows alike
-            raise AssertionError(f"lag-product kernel gave {got} windows, expected {n}")
+            raise SvfdiError(f"internal error: the lag-product kernel gave {got} windows where the ring holds {n} "
+                             "(a bug in svfdi-stream; please report it with the recording)")
         return self._features(H)
 
     def _window(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
