@@ -6,18 +6,19 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from svfdi_stream.detect.accumulate import AccumulatedGLR, candidate_lengths, long_run_variance, whitening
+from svfdi_stream.detect.accumulate import (AccumulatedGLR, candidate_lengths, chi2_evidence, long_run_variance,
+                                            whitening)
 from svfdi_stream.errors import ConfigError
 
 GROUPS = [[0], [1], [0, 1, 2]]
 LENGTHS = np.array([1, 3, 8])
 
 
-def _naive(w, groups, lengths, lrv, bias, clip):
-    """s_t = max over ℓ ≤ t and groups of -ln P(χ²(k) ≥ Σ_c mean_ℓ(w_c)² / (γ_c(ℓ)/ℓ + b_c))."""
+def _naive(w, groups, lengths, lrv, bias, clip, ts=None):
+    """s_t = max over ℓ ≤ t and groups of -ln P(χ²(k) ≥ Σ_c mean_ℓ(w_c)² / (γ_c(ℓ)/ℓ + b_c)) (at ``ts``)."""
     w = np.clip(w, -clip, clip)
     out = []
-    for t in range(len(w)):
+    for t in (range(len(w)) if ts is None else ts):
         best = -np.inf
         for i, ell in enumerate(lengths):
             if t + 1 < ell:
@@ -83,3 +84,44 @@ def test_candidate_lengths_and_bad_parameters():
         AccumulatedGLR(groups=[[5]], lengths=LENGTHS, lrv=np.ones((3, 3)), bias_var=np.zeros(3))
     with pytest.raises(ConfigError):
         AccumulatedGLR(groups=[[0]], lengths=LENGTHS, lrv=np.ones((2, 3)), bias_var=np.zeros(3))
+
+
+def test_long_streams_equal_the_definition_across_buffer_moves():
+    """More windows than one vectorised step (the cumulative sums move in their buffer), fed in odd
+    pieces and as one batch: both equal the definition, with the winning length and hypothesis."""
+    rng = np.random.default_rng(5)
+    groups, lengths = [[0], [1, 2], [0, 1, 2]], np.array([2, 7, 40, 300])
+    lrv = rng.uniform(0.5, 3.0, (len(lengths), 3))
+    bias = rng.uniform(0.0, 0.02, 3)
+    n = 5000
+    w = rng.standard_normal((n, 3)) + (np.arange(n) >= 4000)[:, None] * [0.0, 1.0, -0.6]
+    acc = AccumulatedGLR(groups=groups, lengths=lengths, lrv=lrv, bias_var=bias)
+    batch = acc.update(w)
+    cuts = np.r_[0, np.sort(rng.choice(np.arange(1, n), 60, replace=False)), n]
+    acc.reset()
+    parts = [acc.update(w[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+    np.testing.assert_allclose(np.concatenate(parts), batch, rtol=1e-12)
+    ts = [0, 1, 6, 7, 39, 299, 2047, 2048, 2049, 2400, 4095, 4096, 4100, 4200, 4999]
+    np.testing.assert_allclose(batch[ts], _naive(w, groups, lengths, lrv, bias, np.inf, ts), rtol=1e-10)
+    assert batch[4999] > 10 and np.median(batch[:4000]) < 3
+    acc.reset()
+    acc.update(w)
+    assert acc.last_length[0] == 0 and acc.last_length[1] == 2  # no 1-window length: the first window has none
+    assert batch[0] == 0.0 and acc.last_length[4999] == 300 and acc.last_group[4999] in (1, 2)
+
+
+def test_evidence_of_a_large_change_stays_finite_and_grows():
+    """-ln P(χ² ≥ x) where the tail probability underflows (x beyond ~1500): finite and increasing, so a
+    large change cannot read as no evidence; equal to scipy's where that is finite."""
+    for k in (1, 2, 3, 6, 10):
+        x = np.array([0.0, 0.5, 3.0, 30.0, 300.0, 1200.0])
+        np.testing.assert_allclose(chi2_evidence(x, k), -stats.chi2.logsf(x, k), rtol=1e-10, atol=1e-12)
+        big = chi2_evidence(np.array([1e3, 2e3, 5e3, 1e5]), k)
+        assert np.all(np.isfinite(big)) and np.all(np.diff(big) > 0)
+        # across the switch to the asymptotic branch (the tail underflows near x = 1490) the evidence keeps
+        # growing by about Δx / 2 per step, without a jump
+        steps = np.diff(chi2_evidence(np.arange(1300.0, 1700.0, 10.0), k))
+        np.testing.assert_allclose(steps, 5.0, atol=0.1)
+    acc, _, _ = _acc()
+    out = acc.update(np.full((10, 3), 1e4))
+    assert np.all(np.isfinite(out)) and out[-1] > 1e6

@@ -28,12 +28,64 @@ hour of nominal data shows.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
+from scipy import special as _sc
 from scipy import stats as _st
 from scipy.fft import irfft, next_fast_len, rfft
 
+from svfdi_stream.config import JIT
 from svfdi_stream.errors import ConfigError
 
-__all__ = ["AccumulatedGLR", "candidate_lengths", "long_run_variance", "whitening"]
+__all__ = ["AccumulatedGLR", "candidate_lengths", "chi2_evidence", "long_run_variance", "whitening"]
+
+_CHUNK = 2048  # windows per vectorised step (and the buffer's spare rows)
+_LN2 = float(np.log(2.0))
+
+
+def chi2_evidence(x: np.ndarray, k: int) -> np.ndarray:
+    """-ln P(χ²(k) ≥ x), finite for every finite x (``scipy.stats.chi2.logsf`` is -inf once the tail
+    probability underflows, near x ≈ 1500): closed forms for k = 1, 2; else the incomplete gamma function,
+    and its asymptotic expansion where that underflows."""
+    x = np.maximum(np.asarray(x, float), 0.0)
+    if k == 1:
+        return -(_sc.log_ndtr(-np.sqrt(x)) + _LN2)
+    if k == 2:
+        return 0.5 * x
+    with np.errstate(divide="ignore"):
+        out = -np.log(_sc.chdtrc(k, x))
+    far = ~np.isfinite(out)
+    if np.any(far):
+        a, z = 0.5 * k, 0.5 * x[far]
+        out[far] = z - (a - 1) * np.log(z) + _sc.gammaln(a) - np.log1p((a - 1) / z + (a - 1) * (a - 2) / z ** 2)
+    return out
+
+
+@njit(**JIT)
+def _best_lengths(S, pos, n, lengths, var, gstart, gcols, count):  # pragma: no cover - compiled
+    """Per new window t (row pos + t of the cumulative sums S) and hypothesis j: the largest
+    g_j(ℓ) = Σ_c ((S[t] - S[t - ℓ]) / ℓ)² / v_c(ℓ) over the lengths ℓ already covered by windows since the
+    reset, and the index of its (first, i.e. shortest) length; -1 where no length is covered yet."""
+    G = gstart.shape[0] - 1
+    gb = np.full((n, G), -1.0)
+    jl = np.zeros((n, G), np.int64)
+    for t in range(n):
+        r = pos + t
+        seen = count + 1 + t
+        for i in range(lengths.shape[0]):
+            ell = lengths[i]
+            if seen < ell:
+                continue
+            for j in range(G):
+                acc = 0.0
+                for q in range(gstart[j], gstart[j + 1]):
+                    c = gcols[q]
+                    m = (S[r, c] - S[r - ell, c]) / ell
+                    acc += m * m / var[i, c]
+                if acc > gb[t, j]:
+                    gb[t, j] = acc
+                    jl[t, j] = i
+    return gb, jl
+
 
 LENGTHS_S = (10.0, 20.0, 40.0, 60.0, 90.0, 130.0, 180.0, 250.0, 350.0, 480.0, 600.0)
 
@@ -109,7 +161,12 @@ class AccumulatedGLR:
             raise ConfigError("accumulated GLR: a group names a component that does not exist",
                               field="accumulated")
         self.clip = np.full(c, np.inf) if clip is None else np.asarray(clip, float).reshape(c)
+        self._clipped = bool(np.any(np.isfinite(self.clip)))
         self._var = self.lrv / self.lengths[:, None] + self.bias_var[None, :]  # (M, c)
+        self._gstart = np.cumsum([0] + [len(g) for g in self.groups]).astype(np.int64)  # hypothesis j: its
+        self._gcols = np.array([i for g in self.groups for i in g], np.int64)  # components gcols[gstart[j]:gstart[j+1]]
+        dims = np.array([len(g) for g in self.groups])
+        self._by_dim = [(int(k), np.nonzero(dims == k)[0]) for k in np.unique(dims)]
         self.reset()
 
     @property
@@ -118,36 +175,52 @@ class AccumulatedGLR:
 
     def reset(self) -> None:
         """Forget the accumulated windows (after a gap: windows restart from new samples)."""
-        self._hist = np.zeros((int(self.lengths.max()) + 1, self.components))  # cumulative sums, last row newest
+        H = int(self.lengths.max())
+        # cumulative sums of w in a buffer: rows [pos - H, pos) are the last H sums, row pos - 1 the newest;
+        # rows before the first window are 0 (the sum of nothing) and masked by the window count
+        self._buf = np.zeros((H + _CHUNK, self.components))
+        self._pos = H
         self._count = 0
         self.last_length = np.empty(0, np.int64)
         self.last_group = np.empty(0, np.int64)
 
     def update(self, w: np.ndarray) -> np.ndarray:
-        w = np.clip(np.asarray(w, float).reshape(-1, self.components), -self.clip, self.clip)
-        n = w.shape[0]
-        H = self._hist.shape[0]
-        S = np.vstack([self._hist, self._hist[-1] + np.cumsum(w, axis=0)])  # (H + n, c)
-        seen = self._count + 1 + np.arange(n)  # windows since reset, including this one
-        best = np.full(n, -np.inf)
-        best_len = np.zeros(n, np.int64)
-        best_grp = np.zeros(n, np.int64)
-        for i, ell in enumerate(self.lengths):
-            m = (S[H:] - S[H - ell:H - ell + n]) / ell  # (n, c) mean of the last ℓ windows
-            g2 = m * m / self._var[i]
-            ok = seen >= ell
-            for j, grp in enumerate(self.groups):
-                g = g2[:, grp].sum(axis=1)
-                s = -_st.chi2.logsf(g, len(grp))
-                s = np.where(ok, s, -np.inf)
-                better = s > best
-                best = np.where(better, s, best)
-                best_len = np.where(better, ell, best_len)
-                best_grp = np.where(better, j, best_grp)
-        self._hist = S[-H:].copy()
+        w = np.asarray(w, float).reshape(-1, self.components)
+        if self._clipped:
+            w = np.clip(w, -self.clip, self.clip)
+        parts = [self._update(w[a:a + _CHUNK]) for a in range(0, max(w.shape[0], 1), _CHUNK)]
+        if len(parts) == 1:
+            out, self.last_length, self.last_group = parts[0]
+            return out
+        self.last_length = np.concatenate([p[1] for p in parts])
+        self.last_group = np.concatenate([p[2] for p in parts])
+        return np.concatenate([p[0] for p in parts])
+
+    def _update(self, w: np.ndarray):
+        """The means since each candidate onset from differences of cumulative sums; per hypothesis the
+        best length by g (the evidence is increasing in g for a fixed dimension, :func:`_best_lengths`),
+        then the evidence of those only."""
+        n, H = w.shape[0], int(self.lengths.max())
+        if n == 0:
+            return np.empty(0), np.empty(0, np.int64), np.empty(0, np.int64)
+        if self._pos + n > self._buf.shape[0]:  # move the last H sums to the front
+            self._buf[:H] = self._buf[self._pos - H:self._pos]
+            self._pos = H
+        pos = self._pos
+        S = self._buf
+        S[pos:pos + n] = S[pos - 1] + np.cumsum(w, axis=0)
+        gb, jl = _best_lengths(S, pos, n, self.lengths, self._var, self._gstart, self._gcols, self._count)
+        ev = np.empty_like(gb)
+        for k, cols in self._by_dim:
+            ev[:, cols] = chi2_evidence(gb[:, cols], k)
+        ev[gb < 0] = -np.inf
+        jg = np.argmax(ev, axis=1)
+        best = ev[np.arange(n), jg]
+        none = ~np.isfinite(best)
+        blen = np.where(none, 0, self.lengths[jl[np.arange(n), jg]])
+        self._pos += n
         self._count += n
-        self.last_length, self.last_group = best_len, best_grp
-        return np.where(np.isfinite(best), best, 0.0)
+        return np.where(none, 0.0, best), blen.astype(np.int64), np.where(none, 0, jg).astype(np.int64)
 
     def to_json(self) -> dict:
         return {"groups": self.groups, "lengths": self.lengths.tolist(), "lrv": self.lrv.tolist(),
