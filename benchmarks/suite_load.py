@@ -1,6 +1,6 @@
 """The whole test suite, two copies at once: does it pass, and how long does it take, on a loaded machine?
 
-    python benchmarks/suite_load.py --rounds 5           # 5 rounds of two parallel full runs
+    python benchmarks/suite_load.py --rounds 5           # 5 rounds of two parallel full runs, each -n 2
     python benchmarks/suite_load.py --rounds 1 --copies 1
 
 Each copy is an independent export of the checkout's HEAD (``git archive``) in its own temporary folder, run
@@ -28,6 +28,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 PYTEST = ["-m", "pytest", "-q", "-p", "no:cacheprovider"]
+#: The README's test command runs pytest on this many processes (pytest-xdist ``-n``).
+README_WORKERS = 2
 
 
 def export(dest: Path) -> None:
@@ -37,10 +39,11 @@ def export(dest: Path) -> None:
     subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
 
 
-def start(copy: Path, log: Path, timeout_s: float, tests: list[str]) -> subprocess.Popen:
+def start(copy: Path, log: Path, timeout_s: float, tests: list[str], workers: int) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(copy), "OPENBLAS_NUM_THREADS": "1",
            "NUMBA_CACHE_DIR": str(copy / ".numba-cache")}
-    cmd = ["timeout", str(int(timeout_s)), sys.executable, *PYTEST, f"--basetemp={copy / '.pytest-tmp'}", *tests]
+    cmd = ["timeout", str(int(timeout_s)), sys.executable, *PYTEST, f"--basetemp={copy / '.pytest-tmp'}",
+           *(["-n", str(workers)] if workers > 1 else []), *tests]
     return subprocess.Popen(cmd, cwd=copy, env=env, stdout=log.open("w"), stderr=subprocess.STDOUT)
 
 
@@ -53,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--copies", type=int, default=2, help="suites run at once (default 2)")
+    parser.add_argument("--workers", type=int, default=README_WORKERS,
+                        help=f"pytest processes per copy, as the README's command (default {README_WORKERS})")
     parser.add_argument("--timeout", type=float, default=1800, help="seconds per run before it is killed")
     parser.add_argument("-o", "--output", type=Path, default=RESULTS, help="results folder")
     parser.add_argument("--keep-logs", type=Path, default=None, help="copy each run's log into this folder")
@@ -68,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
                 export(c)
             load_before = os.getloadavg()[0]
             t0 = time.monotonic()
-            procs = [start(c, Path(tmp) / f"copy{i}.log", args.timeout, args.tests) for i, c in enumerate(copies)]
+            procs = [start(c, Path(tmp) / f"copy{i}.log", args.timeout, args.tests, args.workers)
+                     for i, c in enumerate(copies)]
             ended: dict[int, float] = {}
             while len(ended) < len(procs):  # each run's own end time, whichever finishes first
                 for i, p in enumerate(procs):
@@ -96,11 +102,12 @@ def report(rounds: list[dict], args: argparse.Namespace, commit: str) -> int:
     from svfdi_stream.engine.bench import machine_info, write_results
 
     walls = [x["wall_s"] for e in rounds for x in e["runs"]]
-    result = {"commit": commit, "copies": args.copies, "rounds_asked": args.rounds, "rounds": rounds,
+    result = {"commit": commit, "copies": args.copies, "workers": args.workers, "rounds_asked": args.rounds, "rounds": rounds,
               "machine": machine_info(),
               "passed_rounds": sum(e["passed"] for e in rounds), "max_wall_s": max(walls), "min_wall_s": min(walls)}
     lines = [f"# The test suite, {args.copies} copies at once", "",
-             f"`python benchmarks/suite_load.py --rounds {args.rounds} --copies {args.copies}` at commit {commit} "
+             f"`python benchmarks/suite_load.py --rounds {args.rounds} --copies {args.copies} --workers {args.workers}` "
+             f"at commit {commit}, each copy `pytest -n {args.workers}` as the README's command "
              f"({len(rounds)} of {args.rounds} rounds run): "
              f"{result['passed_rounds']} of {len(rounds)} rounds passed (both copies exit 0); wall time per run "
              f"{min(walls):.0f}-{max(walls):.0f} s on {result['machine']['cores']} cores shared with other work.", "",

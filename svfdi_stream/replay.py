@@ -88,17 +88,29 @@ def _pieces(t_ns: np.ndarray, y: np.ndarray, max_span_ns: int | None) -> Iterabl
 class RunState:
     """What a run has seen so far: kept up to date while it runs, so partial runs can be summarised.
 
-    ``windows`` counts the windows, ``far_windows`` those whose statistic was over :data:`FAR_RATIO` times
-    its threshold, ``log_ratio_sum`` sums ln(statistic / threshold) over the windows (for the fit warning).
+    ``windows`` counts the windows, ``scored_windows`` those with a finite statistic (a window of missing
+    data has none), ``far_windows`` those whose statistic was over :data:`FAR_RATIO` times its threshold,
+    ``log_ratio_sum`` sums ln(statistic / threshold) over the scored windows (for the fit warning).
     """
 
     samples: int = 0
     t_first_ns: int | None = None
     events: list[AlarmEvent | StreamEvent] = field(default_factory=list)
     windows: int = 0
+    scored_windows: int = 0
     far_windows: int = 0
     log_ratio_sum: float = 0.0
     t_last_ns: int = 0
+
+    def count(self, w: Any) -> None:
+        """Take in one update's windows (their ``statistic``, ``threshold`` and ``t_ns`` arrays)."""
+        ratio = np.asarray(w.statistic, dtype=float) / np.asarray(w.threshold, dtype=float)
+        finite = ratio[np.isfinite(ratio)]
+        self.windows += len(ratio)
+        self.scored_windows += len(finite)
+        self.far_windows += int(np.count_nonzero(finite > FAR_RATIO))
+        self.log_ratio_sum += float(np.sum(np.log(np.maximum(finite, 1e-300))))
+        self.t_last_ns = int(w.t_ns[-1])
 
 
 #: A window whose statistic is this many times its threshold is far from what the faults the signature is
@@ -114,12 +126,13 @@ FIT_WARNING = "this does not look like the plant the signature was learned on"
 
 def fit_warning(state: RunState) -> StreamEvent | None:
     """The warning that the data do not look like the signature's plant, when most windows are far off."""
-    if state.windows < FAR_MIN_WINDOWS or state.far_windows <= FAR_SHARE * state.windows:
+    scored = state.scored_windows
+    if scored < FAR_MIN_WINDOWS or state.far_windows <= FAR_SHARE * scored:
         return None
-    typical = float(np.exp(state.log_ratio_sum / state.windows))
+    typical = float(np.exp(state.log_ratio_sum / scored))
     return StreamEvent("warning", state.t_last_ns,
                        f"{FIT_WARNING}: the statistic was over {FAR_RATIO:g}x its threshold on {state.far_windows} "
-                       f"of {state.windows} windows (geometric mean {typical:.3g}x); check that the recording and "
+                       f"of {scored} windows with a statistic (geometric mean {typical:.3g}x); check that the recording and "
                        "the signature are of the same plant, sensors and units; drift estimates this far out "
                        "mean little")
 
@@ -190,12 +203,7 @@ def run_monitor(
                 pacer.wait_until(int(t_piece[-1]))
             update = monitor.update(y_piece, t_piece)
             if len(update.windows):
-                w = update.windows
-                ratio = w.statistic / w.threshold
-                state.windows += len(w)
-                state.far_windows += int(np.count_nonzero(ratio > FAR_RATIO))
-                state.log_ratio_sum += float(np.sum(np.log(np.maximum(ratio[np.isfinite(ratio)], 1e-300))))
-                state.t_last_ns = int(w.t_ns[-1])
+                state.count(update.windows)
             for sink in sinks:
                 sink.on_samples(t_piece, y_piece)
                 if len(update.windows):

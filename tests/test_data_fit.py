@@ -126,3 +126,23 @@ def test_alarms_without_a_ranking_say_why(capsys):
     assert text.splitlines()[-1].strip() == reason
     _Printer(True, False, SimpleNamespace(t_first_ns=0), reason)(AlarmEvent("raised", 10**9, 3, 3.0, 1.0))
     assert json.loads(capsys.readouterr().out)["no_ranking"] == reason
+
+
+def test_the_fit_warning_counts_only_windows_with_a_statistic():
+    """Windows of missing data (NaN statistic) neither dilute the far share nor the geometric mean."""
+    import numpy as np
+
+    from svfdi_stream.replay import FAR_RATIO, RunState, fit_warning
+
+    state = RunState()
+    nan, far = np.full(90, np.nan), np.full(6, 4 * FAR_RATIO)
+    near = np.full(4, 0.5)
+    stat = np.concatenate([nan, far, near])
+    state.count(SimpleNamespace(statistic=stat, threshold=np.ones_like(stat), t_ns=np.arange(stat.size)))
+    assert (state.windows, state.scored_windows, state.far_windows) == (100, 10, 6)
+    warning = fit_warning(state)
+    assert warning is not None and "on 6 of 10 windows with a statistic" in warning.message
+    typical = np.exp((6 * np.log(4 * FAR_RATIO) + 4 * np.log(0.5)) / 10)
+    assert f"geometric mean {typical:.3g}x" in warning.message
+    state.count(SimpleNamespace(statistic=np.full(3, 0.5), threshold=np.ones(3), t_ns=np.arange(3)))
+    assert fit_warning(state) is None  # 6 far of 13 scored: not most of them

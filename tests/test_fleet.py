@@ -345,8 +345,14 @@ def test_interrupt_reports_outputs_finished_after_it(shared, tmp_path):
     """A task that completes (its output in place) after Ctrl-C stopped the gathering is not called unfinished."""
     paths = _specs(tmp_path / "recs", [0.0, 1.0])
 
+    out1 = tmp_path / "out" / "rec1.replay.mcap"
+
     def on_result(entry):
-        time.sleep(3.0)  # meanwhile rec1 finishes and renames its output; its result is never gathered
+        # wait (on the output itself, not a guess of how long a loaded machine takes) until rec1 has finished and
+        # renamed its output; its result is never gathered
+        deadline = time.monotonic() + 300
+        while not (out1.exists() and out1.read_text() == "finished") and time.monotonic() < deadline:
+            time.sleep(0.05)
         raise KeyboardInterrupt
 
     report = fleet.replay_many(paths, {"sig": 1}, scheduler=shared, outdir=tmp_path / "out", replay=fake_replay,
