@@ -2,16 +2,15 @@
 
 Per plant (chain4 and :data:`svfdi_stream.models.random_plants.BENCHMARK_PLANTS`: four masses with spread
 modes and lighter damping, five masses with a cross spring and three clustered modes), 100 Hz, 40 dB,
-ambient excitation, one hour of nominal data (seed 101), the auto-configuration with a hop of 4 s (1 s in
-``--quick``):
+ambient excitation, one hour of nominal data (seed 101), what a plain ``svfdi learn`` gives: the
+auto-configuration (hop 1 s) and 24 surrogate nominal hours:
 
 - two signatures, both with the accumulated GLR calibrated for 1 false alarm per 24 h (held-out windows
-  and 12 surrogate nominal hours; the default of ``learn`` is 24): *labelled* (one -5 % recording of every
-  spring, 1800 s, seeds 401+)
+  and the surrogate hours): *labelled* (one -5 % recording of every spring, 1800 s, seeds 401+)
   and *modal* (no model, no labels: the modes identified from the nominal hour);
 - fault runs (simulated once, replayed through both signatures): every spring -5 % at 300 s, runs of
   900 s, seeds 60000 + 1000 · plant + 10 · spring + repeat (never used for anything else);
-- fresh nominal: 24 one-hour runs (seeds 70000 + 100 · plant + h) through both signatures, and 2 h each
+- fresh nominal: 24 one-hour runs (seeds 70000 + 100 · plant + h) through both signatures, and 4 h each
   at the excitation level ×2 and ×0.5 (seeds 80000+, 81000+).
 
 Scored: delay = first alarm raised at or after the onset; top-1 isolation and drift error (latest
@@ -72,7 +71,8 @@ def learn(task: dict) -> dict:
     name = task["plant"]
     nom = _sim(name, duration_s=task["nominal_s"], seed=101)
     cfg = auto_configure([nom.y], rate_hz=RATE_HZ)
-    cfg = replace(cfg, hop=max(1, int(round(task["hop_s"] * RATE_HZ / cfg.decimate))))
+    if task.get("hop_s") is not None:  # else the auto-configuration's hop, the default of learn
+        cfg = replace(cfg, hop=max(1, int(round(task["hop_s"] * RATE_HZ / cfg.decimate))))
     out: dict[str, Any] = {"plant": name, "config": cfg.to_json(), "signatures": {}}
     for kind in task["kinds"]:
         t0 = time.perf_counter()
@@ -90,6 +90,7 @@ def learn(task: dict) -> dict:
             "path": str(path), "learn_s": time.perf_counter() - t0,
             "thresholds": {k: v["threshold"] for k, v in sig.thresholds["tests"].items()},
             "surrogate_hours": acc["surrogate_hours"], "held_out_max": acc["held_out_max"],
+            "mean_error_var": acc.get("mean_error_var"),
             "modes_hz": None if sig.modal is None else sig.modal.frequency_hz.round(4).tolist(),
             "power": sig.diagnostics.get("power", {}), "describe": sig.describe()}
     p = _plant(name)
@@ -142,6 +143,7 @@ def _score(sig, sim, onset_s: float | None, feature=None) -> dict[str, Any]:
     alarms = mon.summary(int(sim.t_ns[0]))["alarms"]
     out: dict[str, Any] = {"alarms": len(alarms), "windows": len(up.windows), "cost_s": cost}
     if onset_s is None:
+        out["test_us_per_window"] = _streamed_test_cost(sig, mon, feature)
         return out
     after = [a for a in alarms if a["raised_s"] >= onset_s]
     out["alarms_before_onset"] = len(alarms) - len(after)
@@ -157,6 +159,22 @@ def _score(sig, sim, onset_s: float | None, feature=None) -> dict[str, Any]:
             out["modes_at_raise"] = a["modes_at_raise"][:2]
             out["modes"] = a["modes"][:2]
     return out
+
+
+def _streamed_test_cost(sig, mon, feature, windows: int = 1000) -> float | None:
+    """µs per window of the accumulated test alone, fed one window at a time as a live stream does."""
+    from svfdi_stream.detect.accumulate import AccumulatedGLR
+
+    if mon._acc is None or feature is None:
+        return None
+    w = (feature.update(None)[:windows] - mon._mean) @ mon._W
+    acc = AccumulatedGLR.from_json(sig.thresholds["tests"]["accumulated"]["test"])
+    acc.update(w[:1])  # compiled once
+    acc.reset()
+    t0 = time.perf_counter()
+    for i in range(len(w)):
+        acc.update(w[i:i + 1])
+    return 1e6 * (time.perf_counter() - t0) / max(len(w), 1)
 
 
 def fault_task(task: dict) -> list[dict]:
@@ -192,12 +210,14 @@ def nominal_task(task: dict) -> list[dict]:
 
 
 def plan(quick: bool) -> dict:
+    from svfdi_stream.detect.signature import DEFAULT_SURROGATE_HOURS
+
     if quick:
         return {"plants": ("rand-spread",), "repeats": 2, "nominal_hours": 2, "level_hours": 1,
-                "surrogate_hours": 6.0, "nominal_s": 3600.0, "labelled_s": 1800.0, "hop_s": 1.0}
-    # a 4 s hop (not 1 s) and 12 surrogate hours (not the default 24): the cost fits a shared 2-core machine
-    return {"plants": PLANTS, "repeats": 4, "nominal_hours": 24, "level_hours": 2, "surrogate_hours": 12.0,
-            "nominal_s": 3600.0, "labelled_s": 1800.0, "hop_s": 4.0}
+                "surrogate_hours": 6.0, "nominal_s": 3600.0, "labelled_s": 1800.0, "hop_s": None}
+    # the defaults of learn: the auto-configuration's hop (1 s) and its surrogate hours
+    return {"plants": PLANTS, "repeats": 4, "nominal_hours": 24, "level_hours": 4,
+            "surrogate_hours": DEFAULT_SURROGATE_HOURS, "nominal_s": 3600.0, "labelled_s": 1800.0, "hop_s": None}
 
 
 def run(pool, quick: bool, tmp: Path) -> dict:
@@ -253,6 +273,8 @@ def summarise(learned, faults, noms, pl) -> dict:
                 entry["top1_at_raise"] = sum(r.get("top1_at_raise") == r["spring"] for r in det)
                 errs = [abs(r["drift_est"] - DRIFT) * 100 for r in det if r.get("drift_est") is not None]
                 entry["drift_error_pp"] = _stats(errs)
+                raise_err = [(r["drift_at_raise"] - DRIFT) * 100 for r in det if r.get("drift_at_raise") is not None]
+                entry["drift_at_raise_bias_pp"] = float(np.median(raise_err)) if raise_err else None
                 entry["drift_within_1_5_pp"] = sum(e <= 1.5 for e in errs)
             else:
                 named = [r for r in det if r.get("modes_at_raise")]
@@ -268,6 +290,9 @@ def summarise(learned, faults, noms, pl) -> dict:
             cost = [r["cost_s"] / r["windows"] for r in noms if r["plant"] == name and r["signature"] == kind
                     and r["windows"]]
             entry["cost_per_window_us"] = float(np.median(cost) * 1e6) if cost else None
+            tc = [r["test_us_per_window"] for r in noms if r["plant"] == name and r["signature"] == kind
+                  and r.get("test_us_per_window") is not None]
+            entry["test_us_per_window"] = float(np.median(tc)) if tc else None
             out[f"{name}/{kind}"] = entry
     return out
 
@@ -291,7 +316,8 @@ def markdown(rep: dict) -> list[str]:
                     if c["signatures"].get("modal", {}).get("modes_hz") else ""))
     L += ["", "### Delay (5 % drop of each spring, abrupt)", "",
           "| plant / directions | runs | detected | median s | p90 s | max s | ≤150 s | top-1 | drift err pp "
-          "(median / max) | moved mode named (raise / latest) |", "|---|---|---|---|---|---|---|---|---|---|"]
+          "(median / max) | drift at raise: median error pp | moved mode named (raise / latest) |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
     S = rep["carry"]["summary"]
     for key, e in S.items():
         d = e["delay_s"]
@@ -301,16 +327,17 @@ def markdown(rep: dict) -> list[str]:
         named = (f"{e['moved_mode_named_at_raise']} / {e['moved_mode_named_latest']} of {e['detected']}"
                  if "moved_mode_named_at_raise" in e else "–")
         L.append(f"| {key} | {e['runs']} | {e['detected']} | {_f(d['median'])} | {_f(d['p90'])} | {_f(d['max'])} | "
-                 f"{e['within_150_s']} | {top} | {drift} | {named} |")
+                 f"{e['within_150_s']} | {top} | {drift} | {_f(e.get('drift_at_raise_bias_pp'), '{:+.2f}')} | {named} |")
     L += ["", "### Calibration (fresh nominal runs; target 1 false alarm per 24 h)", "",
           "| plant / directions | threshold | surrogate h | nominal h | alarms | realised per 24 h "
-          "| ×2 level: alarms / h | ×0.5 level: alarms / h | alarms before onset | µs per window |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
+          "| ×2 level: alarms / h | ×0.5 level: alarms / h | alarms before onset | accumulated test µs per "
+          "streamed window | whole monitor µs per window |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
     for key, e in S.items():
         n1, n2, n5 = e["nominal_x1"], e["nominal_x2"], e["nominal_x0.5"]
         L.append(f"| {key} | {e['threshold']:.2f} | {e['surrogate_hours']:.0f} | {n1['hours']:.0f} | {n1['alarms']} | "
                  f"{_f(n1['per_24h'], '{:.2f}')} | {n2['alarms']} / {n2['hours']:.0f} | "
                  f"{n5['alarms']} / {n5['hours']:.0f} | "
-                 f"{e['alarms_before_onset']} | {_f(e['cost_per_window_us'])} |")
+                 f"{e['alarms_before_onset']} | {_f(e.get('test_us_per_window'))} | {_f(e['cost_per_window_us'])} |")
     L.append("")
     return L

@@ -14,8 +14,9 @@ mean w̄_h(ℓ) has, per component c, the variance
     v_c(ℓ) = γ_c(ℓ) / ℓ + b_c,     γ_c(ℓ) = Σ_(|k|<ℓ) (1 - |k|/ℓ) ρ_c(k)
 
 where ρ_c is the autocovariance of w_c over windows (overlapping windows are strongly correlated) and
-b_c = γ_c(ℓ_max) / N the variance of the nominal mean fitted on N windows (the mean is estimated, so a
-long accumulation meets its error). The GLR of a change along h since ℓ windows ago is
+b_c the variance of the error of the nominal mean along c (the mean is estimated, so a long accumulation
+meets its error; estimated from the spread of surrogate hours' means, see
+:mod:`svfdi_stream.detect.calibration`, which says why the error enters the noise model). The GLR of a change along h since ℓ windows ago is
 g_h(ℓ) = Σ_(c∈h) w̄_c(ℓ)² / v_c(ℓ), χ²(k_h) under the nominal law; the statistic of a window is the largest
 evidence s = -ln P(χ²(k_h) ≥ g_h(ℓ)) over hypotheses and lengths, so hypotheses of different dimension
 compete on one scale. The ℓ that wins gives the onset estimate (the end of the window ℓ windows back).
@@ -135,6 +136,10 @@ def long_run_variance(seqs: list[np.ndarray], lengths: np.ndarray) -> np.ndarray
 
 class AccumulatedGLR:
     """The accumulated GLR over candidate onsets (see the module docstring).
+
+    Per window: the window's cumulative sum into a buffer, then one compiled pass over lengths and
+    hypotheses (:func:`_best_lengths`) and the χ² evidence of each hypothesis's best length: tens of µs
+    per streamed window.
 
     Parameters
     ----------

@@ -8,6 +8,29 @@
   held-out nominal windows and on tens of hours of surrogate nominal data
   (:mod:`svfdi_stream.detect.surrogate`) run through the same feature; the surrogate hours put the
   1-per-24-h quantile inside the data instead of far beyond it.
+
+The error of the nominal mean. Every fresh window is compared with the mean μ̂ learned from one nominal
+hour, so each fresh hour shares that mean's error δ = μ̂ - μ: along the whitened directions a fresh window
+is w = ε - δ, with ε the window's own zero-mean fluctuation. The rate that must hold is the rate given
+this δ, which one learn cannot know (δ is the error of its own estimate). Two ways out: re-estimate the
+reference from the monitored stream (a running mean, or the windows before each candidate onset), or make
+δ part of the noise model of long accumulations. The first absorbs slow drifts into the reference and
+doubles the variance of every comparison; the second is taken here: the mean of the last ℓ windows has
+the variance γ(ℓ)/ℓ + var(δ), so δ adds about δ²/var(δ) (a χ² variable of the hypothesis's dimension, a
+few units) to g at any length, never minutes of growing evidence, while a fault's mean shift still grows
+against γ(ℓ)/ℓ. What that needs is var(δ) itself, and short-lag autocovariances cannot give it: lightly
+damped modes (0.15 % at 0.25 Hz decays in ~7 min) give the windows' fluctuations memory beyond the
+longest candidate length (10 min). The surrogate hours stand in for it: each is a draw whose spectrum is
+the nominal periodogram times a random a²(f) (:mod:`svfdi_stream.detect.surrogate`; to first order their
+means depart from the nominal mean with 4 times the variance of the nominal mean's error, a conservative
+margin); var(δ) is taken as the mean square of the surrogate hours' means (γ(N)/N as a floor), and γ(ℓ) is
+estimated with each surrogate hour about its own mean (its offset is the mean's error, not memory). The
+threshold is then calibrated on the surrogate hours, offsets included: the realised rate is the target
+averaged over learn errors as the surrogates draw them, and close to it for any one learn whose δ is of
+the size the surrogates show, because δ's share of the evidence is bounded. What the surrogates cannot
+show is an error the nominal periodogram itself carries (an hour whose lightly damped modes happened to
+hold more or less energy than usual): every surrogate inherits it, and the realised rate then depends on
+that one hour (benchmarks/results/detection_carry.md measures it).
 """
 
 from __future__ import annotations
@@ -24,6 +47,7 @@ __all__ = ["calibrate_threshold", "calibrate_accumulated"]
 
 SURROGATE_SEED = 20231
 MAX_SURROGATE_WINDOWS = 30_000  # the learn-time budget: 24 h at hops of 3 s or more, 8.3 h at a 1 s hop
+MIN_OFFSETS = 4  # surrogate hours needed before their means estimate the error of the nominal mean
 # per-window projections are clipped at this many nominal standard deviations: not the parameter directions
 # (a 5 % drift moves one window by ~4-6 sd, and the first windows after an abrupt change further: a clip at
 # 6 sd slowed chain4 detections from 13-101 s to 27-91 s) but the modal subspace, whose projections have
@@ -90,7 +114,7 @@ def calibrate_accumulated(*, make_feature: Callable[[], Any], segments: Sequence
     long-run variances are estimated on them and on the surrogate windows); ``held_out_w``: the
     cross-fitted held-out windows' projections; ``segments``: the raw nominal segments the surrogates are
     drawn from, with random amplitudes as well as phases (``fresh``: each surrogate hour's mean departs from
-    the nominal mean as a fresh hour's does).
+    the nominal mean; the module docstring says how that enters the test).
     """
     from svfdi_stream.detect.accumulate import AccumulatedGLR, candidate_lengths, long_run_variance
     from svfdi_stream.detect.surrogate import phase_surrogates
@@ -106,8 +130,14 @@ def calibrate_accumulated(*, make_feature: Callable[[], Any], segments: Sequence
                 sur_w.append((x - mean) @ W)
     allw = np.vstack(list(nominal_w))
     clip = CLIP_SD[basis] * np.sqrt(np.mean(allw * allw, axis=0))
-    lrv = long_run_variance([np.clip(w, -clip, clip) for w in list(nominal_w) + sur_w if len(w) > 1], lengths)
-    bias = lrv[-1] / max(n_nominal, 1)
+    sur_c = [np.clip(w, -clip, clip) for w in sur_w if len(w) > 1]
+    # γ(ℓ): the nominal windows about the nominal mean, each surrogate hour about its own mean
+    lrv = long_run_variance([np.clip(w, -clip, clip) for w in nominal_w if len(w) > 1]
+                            + [w - w.mean(axis=0) for w in sur_c], lengths)
+    bias = lrv[-1] / max(n_nominal, 1)  # var(δ) if the windows had no memory beyond the longest length
+    offsets = np.array([w.mean(axis=0) for w in sur_c]) if sur_c else np.zeros((0, lrv.shape[1]))
+    if len(offsets) >= MIN_OFFSETS:  # var(δ) as the surrogate hours' means show it (see the module docstring)
+        bias = np.maximum(bias, np.mean(offsets ** 2, axis=0))
     acc = AccumulatedGLR(groups=groups, lengths=lengths, lrv=lrv, bias_var=bias, clip=clip)
     seqs = []
     for w in list(held_out_w) + sur_w:
@@ -117,5 +147,7 @@ def calibrate_accumulated(*, make_feature: Callable[[], Any], segments: Sequence
     info.update(surrogate_hours=float(sum(len(w) for w in sur_w) * hop_s / 3600.0),
                 held_out_hours=float(sum(len(w) for w in held_out_w) * hop_s / 3600.0),
                 surrogate="multichannel phase-randomised surrogates of the nominal segments",
+                mean_error_var={"from_surrogate_means": len(offsets) >= MIN_OFFSETS,
+                                "short_lag": (lrv[-1] / max(n_nominal, 1)).tolist(), "used": bias.tolist()},
                 test=acc.to_json())
     return info

@@ -8,13 +8,18 @@ channel's power spectrum and every cross-spectrum of the segment and draws new p
 realisation of a Gaussian process with the nominal spectrum. Running the monitor over tens of such hours
 shows the tail of a statistic at rates one hour of data cannot (1 false alarm per 24 h).
 
-A surrogate with the recording's periodogram exactly would have the recording's mean feature exactly,
-while a fresh hour's periodogram differs from the recording's as two independent ones do: per bin
-I'(f) / I(f) has variance 2 to first order (both are the spectrum times independent χ²₂/2 variables).
-With ``fresh=True`` every bin (common to all channels) is also scaled by a random amplitude a(f) with
-a² ~ χ²₁ (mean 1, variance 2), so that each surrogate hour's mean feature departs from the nominal
-mean as a fresh hour's does: the error of the mean learned from one hour is part of what the calibration
-sees. What a surrogate still does not hold: non-Gaussian or non-stationary behaviour of the real plant.
+A surrogate with the recording's periodogram exactly would have the recording's mean feature exactly.
+With ``fresh=True`` every bin (common to all channels) is also scaled by a random a²(f) ~ χ²₁ (mean 1,
+variance 2), so that each surrogate hour's mean departs from the nominal mean, and the spread of those
+departures stands for the error of the mean learned from one hour, which long accumulations meet
+(:mod:`svfdi_stream.detect.calibration`). To first order an hour's mean feature is a linear functional
+Σ_f c(f) I(f) of its periodogram, I(f) = S(f) u(f) with u ~ χ²₂/2 (variance 1, E u² = 2): the nominal
+mean's error has the variance Σ c² S², a surrogate's departure Σ c I (a² - 1) the variance
+2 Σ c² E[I²] = 4 Σ c² S². The law is kept at that conservative variance on purpose: on lightly damped
+plants (0.15 % damping) the fresh hours' common offset from the nominal mean was larger still
+(benchmarks/results/detection_carry.md). What a surrogate still does not hold: non-Gaussian or
+non-stationary behaviour of the real plant, and an error of the mean that the nominal periodogram itself
+carries.
 """
 
 from __future__ import annotations
