@@ -125,3 +125,48 @@ def test_evidence_of_a_large_change_stays_finite_and_grows():
     acc, _, _ = _acc()
     out = acc.update(np.full((10, 3), 1e4))
     assert np.all(np.isfinite(out)) and out[-1] > 1e6
+
+
+class _BlockPower:
+    """A feature quadratic in the data, like the package's: the mean square of each block of 40 samples."""
+
+    def update(self, y):
+        y = np.asarray(y, float)[:, 0]
+        n = len(y) // 40
+        return (y[:n * 40].reshape(n, 40) ** 2).mean(axis=1)[:, None]
+
+
+def _mode_hours(hours, seed, n=36000, rate=10.0, f0=0.25, zeta=0.0005):
+    """Hours (n × 1) of one lightly damped mode under white forcing (stationary start): at 0.05 % damping
+    its energy wanders with a time constant 1 / (2ζω) ≈ 640 s, beyond the longest accumulation (600 s)."""
+    from scipy.signal import bilinear, lfilter
+
+    w0 = 2 * np.pi * f0
+    b, a = bilinear([1.0], [1.0, 2 * zeta * w0, w0 * w0], fs=rate)
+    rng = np.random.default_rng(seed)
+    burn = int(20 / (zeta * w0) * rate)
+    return [lfilter(b, a, rng.standard_normal(n + burn))[-n:, None] for _ in range(hours)]
+
+
+def test_error_of_the_nominal_mean_comes_from_the_surrogate_hours():
+    """The accumulated test's variance floor b (the error of the nominal mean) against the true variance of
+    an hour's mean feature, measured on 150 independent hours of the same process: the short-lag estimate
+    (autocovariances up to the longest length) falls below it, the mean square of the surrogate hours'
+    means covers it (4 times it to first order, surrogate.py; more for one narrow band, whose few
+    periodogram bins the random amplitudes move a lot) without being far above it."""
+    from svfdi_stream.detect.calibration import calibrate_accumulated
+
+    (nom,) = _mode_hours(1, seed=11)
+    x = _BlockPower().update(nom)
+    mean, sd = x.mean(axis=0), x.std(axis=0)
+    W = 1.0 / sd[:, None]
+    info = calibrate_accumulated(make_feature=_BlockPower, segments=[nom], nominal_w=[(x - mean) @ W],
+                                 held_out_w=[(x[:450] - mean) @ W, (x[450:] - mean) @ W], mean=mean, W=W,
+                                 groups=[[0]], hop_s=4.0, rate_hz=10.0, alarms_per_hour=1 / 24, run=2,
+                                 surrogate_hours=24.0)
+    hours = [(_BlockPower().update(y).mean(axis=0) - mean) @ W for y in _mode_hours(150, seed=12)]
+    truth = float(np.var(hours))
+    used, short = info["mean_error_var"]["used"][0], info["mean_error_var"]["short_lag"][0]
+    assert info["mean_error_var"]["from_surrogate_means"] and info["surrogate_hours"] >= 23
+    assert short < truth < used < 20 * truth, (short, used, truth)
+    assert info["test"]["bias_var"] == [used]

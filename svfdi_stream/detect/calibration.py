@@ -18,13 +18,14 @@ reference from the monitored stream (a running mean, or the windows before each 
 doubles the variance of every comparison; the second is taken here: the mean of the last ℓ windows has
 the variance γ(ℓ)/ℓ + var(δ), so δ adds about δ²/var(δ) (a χ² variable of the hypothesis's dimension, a
 few units) to g at any length, never minutes of growing evidence, while a fault's mean shift still grows
-against γ(ℓ)/ℓ. What that needs is var(δ) itself, and short-lag autocovariances cannot give it: lightly
-damped modes (0.15 % at 0.25 Hz decays in ~7 min) give the windows' fluctuations memory beyond the
-longest candidate length (10 min). The surrogate hours stand in for it: each is a draw whose spectrum is
-the nominal periodogram times a random a²(f) (:mod:`svfdi_stream.detect.surrogate`; to first order their
-means depart from the nominal mean with 4 times the variance of the nominal mean's error, a conservative
-margin); var(δ) is taken as the mean square of the surrogate hours' means (γ(N)/N as a floor), and γ(ℓ) is
-estimated with each surrogate hour about its own mean (its offset is the mean's error, not memory). The
+against γ(ℓ)/ℓ. What that needs is var(δ) itself; γ(ℓ_max)/N, from autocovariances up to the longest
+candidate length (10 min), gives it only if the windows have no memory beyond that length. The
+surrogate hours stand in for it: each is a draw whose spectrum is the nominal periodogram times a random
+a²(f) (:mod:`svfdi_stream.detect.surrogate`; to first order their means depart from the nominal mean with
+4 times the variance of the nominal mean's error, more for a single narrow band: a conservative margin,
+which costs power only at the longest lengths); var(δ) is taken as the mean square of the surrogate
+hours' means (γ(ℓ_max)/N as a floor), and γ(ℓ) is estimated with each surrogate hour about its own mean
+(its offset is the mean's error, not memory). The
 threshold is then calibrated on the surrogate hours, offsets included: the realised rate is the target
 averaged over learn errors as the surrogates draw them, and close to it for any one learn whose δ is of
 the size the surrogates show, because δ's share of the evidence is bounded. What the surrogates cannot
