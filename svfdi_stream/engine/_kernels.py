@@ -42,6 +42,7 @@ from numba import njit
 
 from svfdi_stream.config import JIT
 from svfdi_stream.engine._dense import gram_top, gram_top_vectors, sigma_error
+from svfdi_stream.engine._small import orth_cols
 
 EPS = 2.220446049250313e-16
 LAZY_HOP = 8  # from this hop on, Z = G Q is recomputed per window instead of slid per sample
@@ -170,6 +171,22 @@ def _refresh_products(G, Q, Z, A, S):
     A[:, :] = np.dot(Q.T, Z)
     A[:, :] = 0.5 * (A + A.T)
     S[:, :] = np.dot(Z.T, Z)
+
+
+@njit(**JIT)
+def _power_step(G, Q, Z, A, S):
+    """One step of subspace iteration with the window's G: Q ← orth(G Q), then Z = G Q, A = Qᵀ Z, S = Zᵀ Z.
+
+    Two products with G (n² m each) and a Cholesky QR (``_small.orth_cols``; Householder if that fails).
+    Q is the last window's basis: the step first turns it towards the new window's dominant subspace
+    (the angle shrinks by about θ_{m+1}/θ_i in direction i), so the Ritz values certified next are those of
+    a basis that has seen this window's G; no certificate is assumed from it (``_certify`` checks them).
+    """
+    Z[:, :] = np.dot(G, Q)
+    if not orth_cols(Z, Q):
+        q, _r = np.linalg.qr(Z)
+        Q[:, :] = q
+    _refresh_products(G, Q, Z, A, S)
 
 
 @njit(**JIT)
@@ -631,11 +648,13 @@ def update_kernel(
         have_g = False  # G assembled for this window
         tracking = ist[I_MODE] == 0 and ist[I_HAVE_Q] == 1
         iters0 = ist[I_ITERS]
-        if tracking and lazy:  # Z, A, S were not slid sample by sample: one product G Q instead
+        if tracking and lazy:  # Z, A, S were not slid sample by sample: a power step Q ← orth(G Q) instead
             _gram_at(hist, s, p, L, G, ist, t)
             have_g = True
-            _refresh_products(G, Q, Z, A, S)
+            _power_step(G, Q, Z, A, S)
             fst[F_MASS_Z] = 0.0
+            ist[I_ITERS] += 1
+            iters0 = ist[I_ITERS]  # (every lazy window pays it: the block cost counts the steps beyond it)
         if tracking:
             prev_err = np.inf
             fresh = False  # theta/V already hold the Ritz pairs of A (after an expansion step)
@@ -643,7 +662,7 @@ def update_kernel(
             # the last windows needed a step (hop 1 usually does): take it before checking, from Q itself,
             # which saves one Ritz solve; every 16th such window is checked first, to notice when steps stop
             # being needed
-            if ist[I_STEPPED] > 0 and ist[I_STEPPED] % 16 != 0 and n >= 2 * m:
+            if not lazy and ist[I_STEPPED] > 0 and ist[I_STEPPED] % 16 != 0 and n >= 2 * m:
                 _gram_at(hist, s, p, L, G, ist, t)
                 have_g = True
                 sketch = 2 * hop < m

@@ -41,7 +41,7 @@ import os
 import platform
 import resource
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -59,12 +59,25 @@ WORKLOADS: dict[str, tuple[int, int, int, int]] = {
     "W3": (16, 16, 1024, 10),
 }
 HOPS = (1, 16)
+#: the monitor's own use of the engine (``hankel_sigma`` of every window, ``detect.windowing``): the default
+#: configuration on chain4 (4 channels, L = 21, a window of 2L + K - 1 = 683 decimated samples, so the data
+#: Hankel has 683 - 21 + 1 = 663 columns; rank 8; a window every 10 decimated samples). Its data (ambient
+#: chain4 at 40 dB, decimated and standardised as the monitor does) come from the models layer, which the
+#: engine may not import: ``benchmarks/latency.py`` simulates them and passes them in (``Run.data``).
+MONITOR: tuple[int, int, int, int] = (4, 21, 663, 8)
+MONITOR_HOP = 10
+SHAPES: dict[str, tuple[int, int, int, int]] = {**WORKLOADS, "monitor": MONITOR}
 #: signal kind -> what it is (the hard ones put σ_r inside a cluster of noise singular values)
 SIGNALS: dict[str, str] = {
     "modes": "r/2 + 1 lightly damped modes under white-noise forcing, 40 dB noise (well separated σ_r)",
     "noise_tone": "white noise plus one tone (σ_2, σ_3, ... a noise cluster)",
     "rank_gt_modes": "two tones plus 5 % white noise: rank r above the 4 signal singular values",
     "dead_channel": "the modes of 'modes' with channel 0 gone to white noise of the same RMS",
+}
+#: signals supplied by the caller (``Run.data``), not drawn here
+EXTERNAL_SIGNALS: dict[str, str] = {
+    "chain4": "ambient chain4 response at 40 dB, anti-alias filtered, decimated by 10 and standardised, as "
+    "the monitor feeds it to WindowSVD (benchmarks/latency.py)",
 }
 KEYS = (
     "workload", "signal", "p", "rows", "cols", "rank", "hop", "processes", "median_us", "p99_us", "baseline_median_us",
@@ -86,6 +99,7 @@ class Run:
     svds: int  # windows timed with scipy.sparse.linalg.svds
     seed: int = 0
     signal: str = "modes"
+    data: np.ndarray | None = field(default=None, compare=False, repr=False)  # the samples, if not drawn here
 
 
 def workload_signal(
@@ -200,13 +214,18 @@ def measure(run: Run, barrier: object | None = None) -> dict:
 
     from svfdi_stream.engine.window_svd import WindowSVD
 
-    p, L, K, r = WORKLOADS[run.workload]
+    p, L, K, r = SHAPES[run.workload]
     h = run.hop
     N = L + K - 1
     warm = 20
     n_lat = run.windows
     n = N - 1 + (warm + n_lat + run.batch_windows) * h
-    y = workload_signal(n, p, r, seed=run.seed, kind=run.signal)
+    if run.data is not None:
+        if run.data.shape[0] < n or run.data.shape[1] != p:
+            raise ConfigError(f"{run.signal} data of shape {run.data.shape} for {n} × {p} samples", field="data")
+        y = np.ascontiguousarray(run.data[:n], dtype=np.float64)
+    else:
+        y = workload_signal(n, p, r, seed=run.seed, kind=run.signal)
     eng = WindowSVD(channels=p, rows=L, cols=K, rank=r, hop=h)
     pos = N - 1 + warm * h
     eng.update(y[:pos])  # compile (or load the cache) and fill the first windows
@@ -301,7 +320,7 @@ def measure(run: Run, barrier: object | None = None) -> dict:
 
 
 def _combine(run: Run, parts: list[dict]) -> dict:
-    p, L, K, r = WORKLOADS[run.workload]
+    p, L, K, r = SHAPES[run.workload]
     lat = np.concatenate([d["lat_ns"] for d in parts]) / 1e3
     base = np.concatenate([d["base_ns"] for d in parts]) / 1e3
     sv = np.concatenate([d["svds_ns"] for d in parts]) / 1e3
@@ -370,6 +389,22 @@ def plan(*, quick: bool, workloads: list[str] | None = None, signals: list[str] 
                 for procs in (1, 2) if kind == "modes" else (1,):
                     runs.append(Run(name, hop, procs, nl, nb, nc, ns, signal=kind))
     return runs
+
+
+def monitor_run(data: np.ndarray, *, quick: bool, signal: str = "chain4") -> Run:
+    """The monitor's workload (``MONITOR`` at ``MONITOR_HOP``, one process) on the caller's samples.
+
+    ``data`` needs ``monitor_samples(quick)`` rows of 4 channels (what the monitor feeds ``WindowSVD``).
+    """
+    nl, nb, nc, ns = (20, 40, 4, 1) if quick else (1000, 2000, 100, 5)
+    return Run("monitor", MONITOR_HOP, 1, nl, nb, nc, ns, signal=signal, data=data)
+
+
+def monitor_samples(quick: bool) -> int:
+    """Samples the monitor run needs: a first window, 20 warm-up windows, the latency and batch windows."""
+    p, L, K, r = MONITOR
+    nl, nb = (20, 40) if quick else (1000, 2000)
+    return L + K - 2 + (20 + nl + nb) * MONITOR_HOP
 
 
 def write_results(stem: str | os.PathLike, result: dict, text: str, *, indent: int = 1) -> None:
