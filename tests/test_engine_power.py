@@ -78,3 +78,17 @@ def test_orth_cols_matches_householder_and_refuses_rank_deficiency():
     assert not orth_cols(X, Q) and (Q == 7.0).all()  # refused, untouched
     X[:, 5] = np.nan
     assert not orth_cols(X, Q)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_monitor_shape_random_block_splits_agree(seed):
+    # windows inside one block slide Z from the last window; windows across blocks take the product G Q:
+    # any split gives the same values (to round-off) and all meet the contract
+    y = decimated(random_plant(40 + seed), 50, seed=seed)
+    rng = np.random.default_rng(seed)
+    sizes = list(rng.integers(1, 200, 40))
+    whole = WindowSVD(channels=P, rows=L, cols=K, rank=R, hop=HOP).update(y)
+    split = feed(WindowSVD(channels=P, rows=L, cols=K, rank=R, hop=HOP), y, sizes)
+    want = reference(y, L, K, R, HOP)
+    assert max_rel_err(whole, want) <= TOL and max_rel_err(split, want) <= TOL
+    assert np.max(np.abs(whole - split) / want[:, :1]) <= 2 * TOL

@@ -175,14 +175,14 @@ def _refresh_products(G, Q, Z, A, S):
 
 @njit(**JIT)
 def _power_step(G, Q, Z, A, S):
-    """One step of subspace iteration with the window's G: Q ← orth(G Q), then Z = G Q, A = Qᵀ Z, S = Zᵀ Z.
+    """One step of subspace iteration with the window's G: Q ← orth(Z), Z ≈ G Q on entry (exactly, or slid
+    from the last window by the columns that entered and left), then Z = G Q, A = Qᵀ Z, S = Zᵀ Z exactly.
 
-    Two products with G (n² m each) and a Cholesky QR (``_small.orth_cols``; Householder if that fails).
+    One product with G (n² m) and a Cholesky QR (``_small.orth_cols``; Householder if that fails).
     Q is the last window's basis: the step first turns it towards the new window's dominant subspace
     (the angle shrinks by about θ_{m+1}/θ_i in direction i), so the Ritz values certified next are those of
     a basis that has seen this window's G; no certificate is assumed from it (``_certify`` checks them).
     """
-    Z[:, :] = np.dot(G, Q)
     if not orth_cols(Z, Q):
         q, _r = np.linalg.qr(Z)
         Q[:, :] = q
@@ -519,6 +519,12 @@ def update_kernel(
     Om = np.empty((m, min(m, 2 * hop)))
     sketch2 = 2 * hop + 2 < m  # later steps: the Ritz vectors with the largest residuals
     Om2 = np.empty((m, min(m, 2 * hop + 2)))
+    # lazy hops below n / 4: the columns that entered and left since the last window (rows of Dt, those that
+    # left negated in Ds) slide Z = G Q to the new window in two products of n × 2h × m, half of one G Q
+    slide = lazy and 4 * hop < n
+    Dt = np.empty((2 * hop if slide else 0, n))
+    Ds = np.empty((2 * hop if slide else 0, n))
+    n_d = -1  # samples in Dt since the last window end (-1: Z is not the last window's G Q, or no window yet)
     n_out = 0
     for k in range(y.shape[0]):
         t = ist[I_T]
@@ -556,6 +562,7 @@ def update_kernel(
                 _gram_at(hist, s, p, L, G, ist, t)
                 _refresh_products(G, Q, Z, A, S)
                 fst[F_MASS_Z] = 0.0
+            n_d = -1
         else:
             # slide the lag products: R_d(u) = R_d(u-1) + y[u+K-1] y[t]ᵀ - y[u-1] y[u-1+d]ᵀ, u = s+L-1-d
             rt = _row(Nr, t, t)
@@ -599,6 +606,14 @@ def update_kernel(
                     for j in range(n):
                         gi[j] += av * va[j] - bv * vb[j]
                 ist[I_G_T] = t
+            if n_d >= 0:
+                if n_d < hop:
+                    for i in range(n):
+                        Dt[2 * n_d, i] = flat[oa + i]
+                        Ds[2 * n_d, i] = flat[oa + i]
+                        Dt[2 * n_d + 1, i] = flat[ob + i]
+                        Ds[2 * n_d + 1, i] = -flat[ob + i]
+                n_d += 1
             if ist[I_HAVE_Q] == 1 and not lazy:
                 alpha[:] = 0.0
                 beta[:] = 0.0
@@ -651,6 +666,10 @@ def update_kernel(
         if tracking and lazy:  # Z, A, S were not slid sample by sample: a power step Q ← orth(G Q) instead
             _gram_at(hist, s, p, L, G, ist, t)
             have_g = True
+            if n_d == hop:  # Z ← G Q of this window from the last one's (only the step's direction uses it)
+                Z[:, :] += np.dot(Ds.T, np.dot(Dt, Q))
+            else:
+                Z[:, :] = np.dot(G, Q)
             _power_step(G, Q, Z, A, S)
             fst[F_MASS_Z] = 0.0
             ist[I_ITERS] += 1
@@ -761,4 +780,6 @@ def update_kernel(
         n_out += 1
         ist[I_WINDOWS] += 1
         ist[I_VALID] = 1
+        # every tracked outcome leaves Z = G Q of this window (refreshed or carried exactly by the steps)
+        n_d = 0 if slide and ist[I_MODE] == 0 and ist[I_HAVE_Q] == 1 else -1
     return n_out
