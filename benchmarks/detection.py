@@ -408,25 +408,41 @@ def carry_text(rep: dict) -> str:
 
 # What the committed --carry run shows, written after reading it (``--render`` re-renders the markdown).
 CARRY_FINDINGS = """
-Chain4 and two seeded random plants (benchmarks/carry.py), 5 % drops of every spring, hop 4 s, the
-accumulated GLR at 1 false alarm per 24 h; seeds never used for anything else.
+Chain4 and two seeded random plants (benchmarks/carry.py), 5 % drops of every spring, at the defaults of
+a plain `svfdi learn` (hop 1 s, the surrogate budget of 30 000 windows: 8.8 surrogate hours), the
+accumulated GLR at 1 false alarm per 24 h; seeds never used for anything else. Load average 6-9 on the
+shared 2-core machine during the run.
 
-- Labelled directions: every drop detected on all three plants; median / p90 / max delay chain4 56 / 108 /
-  120 s, rand-spread 28 / 46 / 62 s, rand-clustered 48 / 96 / 142 s: all 56 runs within 150 s (the
-  version-1 per-window tests gave a mean of 62 s on chain4 at an 11 s hop and a median of 170 s on a
-  plant like rand-spread). Top-1 isolation 56/56; drift estimate within 0.92 / 0.81 / 1.17 points.
-- Modal directions (no model, no labels; the modes identified from the nominal hour match the plant's to
-  0.5 %): 53 of 56 drops detected, median 164 / 64 / 235 s (p90 409 / 172 / 350 s); the best-scored mode
-  is one of the two whose frequency the drop moves most in 15/15, 16/16 and 19/22 alarms (latest ranking).
-- Calibration NOT met for labelled directions: 24 fresh nominal hours gave 2 (chain4), 17 (rand-spread)
-  and 4 (rand-clustered) false alarms against the target of 1; the modal signatures 0 / 3 / 0. Excitation
-  ×2 / ×0.5 (2 h each): 0 / 0 on chain4 and rand-clustered (one ×0.5 alarm with labelled directions), 2
-  and 1 ×2 alarms on rand-spread (labelled / modal). Every fresh hour of a plant shares the signature's
-  one-hour mean, so the realised rate depends on that mean's error along the directions; each surrogate
-  hour (random phases and amplitudes) draws its own such error, which calibrates a rate averaged over
-  learns rather than the rate given this learn's mean, and the normalisation of long accumulations used a
-  short-lag estimate of that error, too small for modes damped at 0.15 % (decay times of minutes).
-- Cost: 4.2-15 ms per window on the loaded shared machine (all six engineers' jobs running).
+- Labelled directions: every drop detected on all three plants; median / p90 / max delay chain4 55 / 97 /
+  124 s, rand-spread 29 / 47 / 60 s, rand-clustered 47 / 99 / 141 s: all 56 runs within 150 s (the same
+  as at a 4 s hop: 56 / 28 / 48 s). Top-1 isolation 56/56; the latest drift estimate (pooled since the
+  onset) within 0.94 / 0.80 / 1.20 points. The estimate at the raise is biased large: median error
+  -13.9 / -2.9 / -7.2 points for a -5 % drop (the raise comes when the accumulated mean is high, and the
+  monitor divides by a covered fraction floored at 0.25); the pooled estimate at the end of the run is
+  the one within 1.2 points.
+- Modal directions (no model, no labels): 55 of 56 drops detected, median 156 / 59 / 194 s (p90 341 / 169
+  / 315 s, max 529 s); the best-scored mode is one of the two whose frequency the drop moves most in
+  15/15, 16/16 and 21/24 alarms (latest ranking; 15 / 14 / 14 at the raise).
+- Calibration NOT met: 24 fresh nominal hours per plant gave 3 / 18 / 4 false alarms with labelled
+  directions and 2 / 6 / 2 with modal ones (chain4 / rand-spread / rand-clustered; target 1); excitation
+  ×2 gave 0-2 alarms in 4 h and ×0.5 0-1 (target 0). Against the previous run (hop 4 s, 12 surrogate
+  hours, the short-lag error of the mean: 2 / 17 / 4 and 0 / 3 / 0) nothing improved: the variance floor
+  of long accumulations now comes from the surrogate hours' means (1.0-10 times the short-lag one on the
+  labelled directions), and that did not move the counts. What the diagnosis on rand-spread (labelled)
+  found instead: every other hour's mean sits on the same side of the nominal hour's, along the k1
+  projection by up to 7 times the hour-to-hour spread (10 hours examined; the nominal hour, seed 101,
+  has a 13-29 % higher output rms than each of six others), and one fresh hour (seed 70102, 2 alarms) has
+  a per-window variance of the k3 projection 1.8 times the nominal hour's, its alarms won by single
+  windows (length 1), not by long accumulations. The surrogate hours inherit the nominal hour's
+  periodogram and show less of both (per-window variances 0.65-1.45 times the nominal's), so the
+  1-per-24-h tail is fitted on data lighter-tailed than fresh hours. A reference subspace fitted on half
+  the hour moves the other half's mean by at most 0.23 (whitened units), so overfitting of the
+  reference is not the cause. One hour of nominal data from a plant damped at 0.15 % does not pin its
+  own mean and spread to the precision a 1-per-24-h threshold needs; more nominal hours (learn accepts
+  several recordings) are the remedy the data point to, not measured here.
+- Cost: the accumulated test fed one window at a time costs 102-290 µs per window here (loaded machine;
+  60-90 µs at a load of 3, against 11-19 ms for the previous implementation measured minutes apart on the
+  same machine); the whole monitor including the feature 0.7 / 1.7 / 3.5 ms per window.
 """
 
 
