@@ -16,7 +16,8 @@ orthonormal) is kept with Z = G Q, A = Qᵀ Z and S = Zᵀ Z; when the window sl
 
     Z += a (Qᵀa)ᵀ - b (Qᵀb)ᵀ,   A += (Qᵀa)(Qᵀa)ᵀ - (Qᵀb)(Qᵀb)ᵀ,   S updated alike,
 
-all O(n m) per sample (from hop ``LAZY_HOP`` on, Z = G Q is recomputed once per window instead). At each
+all O(n m) per sample (from hop ``LAZY_HOP`` on, Z, A, S are not slid: each window takes one power step
+Q ← orth(G Q) with its own G instead, ``_power_step``, and computes Z = G Q, A, S exactly). At each
 window the Ritz pairs (θ_i, V) of A give σ_i ≈ √θ_i, and a residual certificate (see ``_certify``) bounds
 |σ_i - √θ_i|; when it is too loose the subspace is improved by a block Rayleigh-Ritz step on [Ritz vectors,
 residual directions] (``_expand_step``: one product G W with W of k columns, the only O(n² k) work; k is

@@ -15,7 +15,13 @@ Methods. ``method="exact"`` rebuilds H and calls LAPACK (``numpy.linalg.svd``) p
 :mod:`svfdi_stream.engine._kernels`): sliding lag products of the Gram G = H Hᵀ, a warm-started subspace
 of r + g directions kept consistent with G at O(pL (r + g)) per sample, Ritz values per window with a
 residual certificate of their error, block Rayleigh-Ritz steps on the Ritz vectors and their residuals when
-the certificate is too loose, and an exact rebuild of the lag products every ``refresh`` samples. Every
+the certificate is too loose, and an exact rebuild of the lag products every ``refresh`` samples. From hop 8
+on (the monitor's ``hankel_sigma`` runs at hop 10) each window first takes one power step Q ← orth(G Q)
+with its own G (G Q slid from the last window's by the columns that entered and left when the hop is
+below pL / 4; Cholesky QR twice): h samples move the dominant subspace by more than the certificate
+allows, and one power step shrinks that angle by about θ_{m+1}/θ_i, which on data with a gap below σ_r
+is enough for the certificate without a block Rayleigh-Ritz step. No bound is taken from the step
+itself: the certificate below is evaluated on Q's exact products G Q, Qᵀ G Q, (G Q)ᵀ G Q. Every
 emitted value is certified to |σ̂_i - σ_i| <= ``tol`` · σ_1 (default 1e-7, inside the 1e-6 contract) or
 computed exactly.
 
