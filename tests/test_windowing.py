@@ -204,3 +204,32 @@ def test_projected_tilts_equal_the_plain_formulas():
         np.testing.assert_allclose(Z[w], Zw, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(T[w], X @ Y.T @ np.linalg.inv(Y @ Y.T + eps**2 * np.eye(r)), rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(tan[w], np.linalg.svd(X @ np.linalg.inv(Y), compute_uv=False), rtol=1e-10)
+
+
+@pytest.mark.parametrize(("r", "m"), [(8, 16), (5, 2), (1, 3)])
+def test_projected_tilts_jacobi_equals_lapack_at_other_shapes(r, m):
+    """The Jacobi SVDs against LAPACK on the default shape (r 8, m 16), on m < r and on r = 1; a graded Y
+    (condition number 1e6) keeps its small singular values' relative accuracy."""
+    from svfdi_stream.engine.lag_products import projected_tilts
+
+    rng = np.random.default_rng(r * 100 + m)
+    n, nH, ridge = 5, 3 * (r + m), 0.3
+    H = rng.standard_normal((n, nH, nH))
+    Lf, Rp = rng.standard_normal((r + m, nH)), rng.standard_normal((nH, r))
+    # window 1: H whose projection Y is graded (singular values 1 .. 1e-6)
+    Q1, _ = np.linalg.qr(rng.standard_normal((r, r)))
+    Q2, _ = np.linalg.qr(rng.standard_normal((r, r)))
+    Yg = Q1 @ np.diag(np.logspace(0, -6, r)) @ Q2.T
+    Xg = rng.standard_normal((m, r))
+    H[1] = np.linalg.pinv(Lf) @ np.vstack([Yg, Xg]) @ np.linalg.pinv(Rp)
+    Z, T, tan = np.empty((n, r + m, r)), np.empty((n, m, r)), np.empty((n, r))
+    projected_tilts(H, n, Lf, Rp, r, ridge, Z, T, tan)
+    for w in range(n):
+        Y, X = Z[w, :r], Z[w, r:]
+        s = np.linalg.svd(Y, compute_uv=False)
+        eps = ridge * s.mean()
+        np.testing.assert_allclose(T[w], X @ Y.T @ np.linalg.inv(Y @ Y.T + eps**2 * np.eye(r)), rtol=1e-9, atol=1e-12)
+        ref = np.zeros(r)
+        sv = np.linalg.svd(X @ np.linalg.inv(Y), compute_uv=False)
+        ref[:len(sv)] = sv
+        np.testing.assert_allclose(tan[w], ref, rtol=1e-8 if w == 1 else 1e-10, atol=1e-12 * ref.max())

@@ -49,7 +49,7 @@ class Omnibus:
 
     def update(self, x: np.ndarray) -> np.ndarray:
         e = _rows(x, self.mean.shape[0]) - self.mean
-        return np.einsum("ij,jk,ik->i", e, self.precision, e)
+        return np.sum((e @ self.precision) * e, axis=1)  # BLAS; einsum's 3-operand loop is ~10x slower
 
 
 class DirectionalGLR:

@@ -27,7 +27,6 @@ events.
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -72,6 +71,34 @@ class _Alarm:
     modes: tuple[ModeShift, ...] = ()
 
 
+class _Trail:
+    """The last ``capacity`` rows appended, oldest first (a bounded deque of equal-shaped rows), in
+    mirrored storage: slot s is written at s and s + capacity, so ``view()`` is one contiguous slice."""
+
+    def __init__(self, capacity: int, dtype: type = float) -> None:
+        self.capacity, self.dtype = capacity, dtype
+        self._buf: np.ndarray | None = None
+        self._pos = 0  # slot of the next row
+        self._n = 0
+
+    def append(self, row: np.ndarray | int) -> None:
+        if self._buf is None:
+            self._buf = np.empty((2 * self.capacity, *np.shape(row)), self.dtype)
+        self._buf[self._pos] = row
+        self._buf[self._pos + self.capacity] = row
+        self._pos = (self._pos + 1) % self.capacity
+        self._n = min(self._n + 1, self.capacity)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def view(self) -> np.ndarray:
+        if self._buf is None:
+            return np.empty(0, self.dtype)
+        start = (self._pos - self._n) % self.capacity
+        return self._buf[start:start + self._n]
+
+
 class Monitor:
     """Watch a stream against a signature.
 
@@ -97,7 +124,7 @@ class Monitor:
         if signature.conditions:
             self._condwin = ConditionWindows(channels=len(signature.conditions),
                                              span=signature.config.span * signature.config.decimate)
-        self._off_hist: deque[np.ndarray] = deque(maxlen=HISTORY_WINDOWS)  # cumulative condition corrections
+        self._off_hist = _Trail(HISTORY_WINDOWS)  # cumulative condition corrections
         self._off_cum = None
         self._P_raw: np.ndarray | None = None  # Σ⁻¹ without the nuisance projection, for the explained share
         mean = np.asarray(signature.stats["mean"], float)
@@ -128,15 +155,15 @@ class Monitor:
                 self._cusum = Cusum(source=None, center=c["center"], spread=c["spread"], k=c["k"],
                                     cap=c.get("cap"))
             self._h_cusum = float(c["threshold"])
-        self._reset_hist: deque[int] = deque(maxlen=HISTORY_WINDOWS)  # window end times by running index
         self._state = AlarmState(raise_windows=raise_windows, clear_windows=clear_windows, clear_ratio=clear_ratio)
         self._pooled0 = np.asarray(signature.stats.get("pooled_nominal", np.zeros(mean.shape)), float)
         self._window = 0
         self._nan_windows = 0
         self._last_share: float | None = None
         self._samples_since_reset = 0
-        self._t_hist: deque[int] = deque(maxlen=HISTORY_WINDOWS)
-        self._cum_hist: deque[np.ndarray] = deque(maxlen=HISTORY_WINDOWS)
+        # per good window, in order (the last HISTORY_WINDOWS): its end time, the cumulative pool vector
+        self._t_hist = _Trail(HISTORY_WINDOWS, np.int64)
+        self._cum_hist = _Trail(HISTORY_WINDOWS)
         self._cum = None
         self._reset_t: int | None = None
         self._alarms: list[_Alarm] = []
@@ -254,12 +281,13 @@ class Monitor:
                     scores[i] = scores[i - 1] if i else np.nan
                 continue
             t = int(t_end[i])
-            self._reset_hist.append(t)
+            self._t_hist.append(t)
+            hist = self._t_hist.view()
             if self._acc is not None:
                 c = float(acc[i])
                 # onset: the end of the last window before the winning accumulation length
                 back = int(lengths[i])
-                self._reset_t = None if back >= len(self._reset_hist) else self._reset_hist[-1 - back]
+                self._reset_t = None if back >= len(hist) else int(hist[-1 - back])
                 ratio[i] = max(ratio[i], c)
                 sustained = c >= 1.0
             elif z is not None:
@@ -267,7 +295,7 @@ class Monitor:
                 c = dc.step(z[i])
                 # onset: the end of the last window at which the largest sum was zero
                 back = dc.count - 1 - int(dc.reset_window[dc.argmax])
-                self._reset_t = None if back >= len(self._reset_hist) else self._reset_hist[-1 - back]
+                self._reset_t = None if back >= len(hist) else int(hist[-1 - back])
             else:
                 c = self._cusum.step(float(primary[i]))
                 if c == 0.0:
@@ -279,9 +307,8 @@ class Monitor:
             self._cum = pools[i].copy() if self._cum is None else self._cum + pools[i]
             if offsets is not None:
                 self._off_cum = offsets[i].copy() if self._off_cum is None else self._off_cum + offsets[i]
-                self._off_hist.append(self._off_cum.copy())
-            self._t_hist.append(t)
-            self._cum_hist.append(self._cum.copy())
+                self._off_hist.append(self._off_cum)
+            self._cum_hist.append(self._cum)
             kind = self._state.step(float(ratio[i]), sustained=sustained)
             if kind == "raised":
                 onset = self._reset_t if self._reset_t is not None and self._reset_t < t else None
@@ -315,7 +342,7 @@ class Monitor:
 
     def _pool_since(self, onset_ns: int | None) -> tuple[np.ndarray, np.ndarray, int, int, int]:
         """Mean pool vector of the windows since the onset; window end times, first and last index, count."""
-        times = np.fromiter(self._t_hist, np.int64, len(self._t_hist))
+        times = self._t_hist.view()
         last = len(times) - 1
         if onset_ns is None:
             first = last
@@ -324,7 +351,8 @@ class Monitor:
             after = np.nonzero(times > onset_ns)[0]
             first = int(full[0]) if len(full) else (int(after[0]) if len(after) else last)
         count = last - first + 1
-        total = self._cum_hist[last] - (self._cum_hist[first - 1] if first > 0 else 0.0)
+        cum = self._cum_hist.view()
+        total = cum[last] - (cum[first - 1] if first > 0 else 0.0)
         return total / count, times, first, last, count
 
     def _moved_channels(self, onset_ns: int | None) -> list[dict[str, Any]]:
@@ -344,7 +372,8 @@ class Monitor:
         if self._variation is not None:
             effect = None
             if self._off_hist:
-                effect = (self._off_hist[last] - (self._off_hist[first - 1] if first > 0 else 0.0)) / count
+                off = self._off_hist.view()
+                effect = (off[last] - (off[first - 1] if first > 0 else 0.0)) / count
                 pooled = pooled - effect
             if self._P_raw is None:
                 self._P_raw = np.linalg.inv(np.asarray(self.signature.stats["covariance"], float))

@@ -167,17 +167,77 @@ def sos_decimate(y, sos, zi, zi_unit, q, seen, state, out):
 
 
 @njit(**JIT)
+def _jacobi_columns(A, V, want_v):
+    """One-sided (Hestenes) Jacobi: rotate the columns of A (m × n) in place until they are orthogonal.
+
+    Afterwards A = A₀ V with V (n × n, accumulated when ``want_v``; pass the identity) orthogonal, so the
+    column norms are the singular values of A₀ (unsorted) and A's columns are U S. Accurate to round-off
+    relative to each singular value (no squaring); a few sweeps for the 8 × 8 and 16 × 8 blocks here.
+    """
+    m, n = A.shape
+    for _sweep in range(40):
+        rotated = False
+        for j in range(n - 1):
+            for k in range(j + 1, n):
+                alpha = 0.0
+                beta = 0.0
+                gamma = 0.0
+                for i in range(m):
+                    aj = A[i, j]
+                    ak = A[i, k]
+                    alpha += aj * aj
+                    beta += ak * ak
+                    gamma += aj * ak
+                if gamma == 0.0 or abs(gamma) <= 1e-15 * np.sqrt(alpha * beta):
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + np.hypot(1.0, zeta))
+                c = 1.0 / np.sqrt(1.0 + t * t)
+                s = c * t
+                for i in range(m):
+                    aj = A[i, j]
+                    ak = A[i, k]
+                    A[i, j] = c * aj - s * ak
+                    A[i, k] = s * aj + c * ak
+                if want_v:
+                    for i in range(n):
+                        vj = V[i, j]
+                        vk = V[i, k]
+                        V[i, j] = c * vj - s * vk
+                        V[i, k] = s * vj + c * vk
+        if not rotated:
+            break
+
+
+@njit(**JIT)
+def _column_norms(A, out):
+    for j in range(A.shape[1]):
+        acc = 0.0
+        for i in range(A.shape[0]):
+            acc += A[i, j] * A[i, j]
+        out[j] = np.sqrt(acc)
+
+
+@njit(**JIT)
 def projected_tilts(H, n, Lf, Rp, r, ridge, Z, T, tan):
     """Per window w < n: Z = Lf H_w Rp ((r + m) × r), Y = Z[:r], X = Z[r:], and with Y = U S Vᵀ
 
-        T_w   = X Yᵀ (Y Yᵀ + ε² I)⁻¹ = X V diag(s / (s² + ε²)) Uᵀ,   ε = ridge · mean(s)
-        tan_w = singular values of X Y⁻¹ = those of X V diag(1 / s)   (inf when Y is singular)
+        T_w   = X Yᵀ (Y Yᵀ + ε² I)⁻¹ = X V diag(1 / (s² + ε²)) (U S)ᵀ,   ε = ridge · mean(s)
+        tan_w = singular values of X Y⁻¹ = those of X V diag(1 / s), descending (inf when Y is singular)
 
-    H : (≥ n, n_H, n_H); Lf : (r + m, n_H); Rp : (n_H, r); outputs Z (≥ n, r + m, r), T (≥ n, m, r),
-    tan (≥ n, r). A window with a non-finite entry of Z gets NaN in T and tan.
+    The SVDs are one-sided Jacobi (:func:`_jacobi_columns`: Y V = U S directly). H : (≥ n, n_H, n_H);
+    Lf : (r + m, n_H); Rp : (n_H, r); outputs Z (≥ n, r + m, r), T (≥ n, m, r), tan (≥ n, r). A window
+    with a non-finite entry of Z gets NaN in T and tan.
     """
     rm = Lf.shape[0]
     m = rm - r
+    W = np.empty((r, r))  # Y, rotated into U S
+    V = np.empty((r, r))
+    s = np.empty(r)
+    XV = np.empty((m, r))
+    G = np.empty((m, r)) if m >= r else np.empty((r, m))  # X V diag(1/s), or its transpose when m < r
+    sv = np.empty(min(m, r))
     for w in range(n):
         Zw = Lf @ (H[w] @ Rp)
         Z[w] = Zw
@@ -191,26 +251,40 @@ def projected_tilts(H, n, Lf, Rp, r, ridge, Z, T, tan):
             T[w] = np.nan
             tan[w] = np.nan
             continue
-        Y = np.ascontiguousarray(Zw[:r])
-        X = np.ascontiguousarray(Zw[r:])
-        U, s, Vt = np.linalg.svd(Y)
+        W[:, :] = Zw[:r]
+        V[:, :] = 0.0
+        for j in range(r):
+            V[j, j] = 1.0
+        _jacobi_columns(W, V, True)
+        _column_norms(W, s)
         eps = ridge * s.mean()
-        XV = X @ Vt.T  # (m, r)
-        G = np.empty((m, r))
-        singular = s[r - 1] <= 0.0
-        for j in range(r):
-            d = s[j] / (s[j] * s[j] + eps * eps)
-            for i in range(m):
-                G[i, j] = XV[i, j] * d
-        T[w] = G @ U.T
-        if singular or m == 0:
+        smin = s.min()
+        for i in range(m):  # XV = X V
             for j in range(r):
-                tan[w, j] = np.inf if singular else 0.0
+                acc = 0.0
+                for k in range(r):
+                    acc += Zw[r + i, k] * V[k, j]
+                XV[i, j] = acc
+        for i in range(m):  # T = X V diag(1 / (s² + ε²)) (U S)ᵀ
+            for a in range(r):
+                acc = 0.0
+                for j in range(r):
+                    if s[j] > 0.0:
+                        acc += XV[i, j] * W[a, j] / (s[j] * s[j] + eps * eps)
+                T[w, i, a] = acc
+        if smin <= 0.0 or m == 0:
+            for j in range(r):
+                tan[w, j] = np.inf if smin <= 0.0 else 0.0
             continue
-        for j in range(r):
-            for i in range(m):
-                G[i, j] = XV[i, j] / s[j]
-        sv = np.linalg.svd(G)[1]
+        for i in range(m):
+            for j in range(r):
+                if m >= r:
+                    G[i, j] = XV[i, j] / s[j]
+                else:
+                    G[j, i] = XV[i, j] / s[j]
+        _jacobi_columns(G, V, False)
+        _column_norms(G, sv)
+        sv[:] = np.sort(sv)[::-1]
         for j in range(r):
             tan[w, j] = sv[j] if j < sv.shape[0] else 0.0
 
