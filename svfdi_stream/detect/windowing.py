@@ -201,63 +201,61 @@ class Windowed:
     def update(self, y: np.ndarray, t_ns: np.ndarray | None = None) -> np.ndarray:
         """Consume input samples (n, p) (and optionally their times, int ns); return the features of every
         window completed, (n_windows, dim). See the class doc for what else it sets."""
-        z, idx = self._dec.update(y)
+        y = samples(y, self.channels)
+        t = None
         if t_ns is not None:
             t = np.asarray(t_ns, np.int64)
-            if t.shape != (np.shape(y)[0],):
-                raise DataError(f"t_ns must have shape ({np.shape(y)[0]},), got {t.shape}", field="t_ns")
-        z = (z - self._mean) / self._scale
+            if t.shape != (y.shape[0],):
+                raise DataError(f"t_ns must have shape ({y.shape[0]},), got {t.shape}", field="t_ns")
+        first_idx = self._dec._seen  # input index (since reset) of y[0]
+        z, idx = self._dec.update(y)
+        z -= self._mean  # z is the decimator's fresh output: standardise in place
+        z /= self._scale
         self._stream(z)
-        dim, pdim, sdim = self.dims
-        hr = self.hankel_rank
-        feats, pools, sig, hsig, ends, bads, stamps_out = [], [], [], [], [], [], []
-        first_idx = self._dec._seen - np.shape(y)[0]  # input index (since reset) of y[0]
-        W, h = self.span, self.hop
-        for a in range(0, z.shape[0], CHUNK):
-            piece = z[a:a + CHUNK]
-            count = self.ring.total
-            st = idx[a:a + CHUNK] if t_ns is None else t[idx[a:a + CHUNK] - first_idx]
-            self.ring.push(piece, st)
-            n_new = piece.shape[0]
-            total = count + n_new
-            # windows end at decimated counts c (exclusive end) with c >= W and (c - W) % h == 0
-            first = max(W, count + 1)
-            first += (-(first - W)) % h
-            e = np.arange(first, total + 1, h, dtype=np.int64)
-            x = self.ring.view()
-            xo = total - x.shape[0]  # count of x[0]
-            lo = e - W - xo
-            self.energy, bad = window_scan(x, lo, self._weights)
-            f, pv, s = self._windows(x, lo, count, n_new)
-            hs = self._hankel_sigma(piece, x, lo)
-            if len(e):
-                if bad.any():
-                    f, pv, s = f.copy(), pv.copy(), s.copy()
-                    f[bad], pv[bad], s[bad] = np.nan, np.nan, np.nan
-                    if hs is not None:
-                        hs[bad] = np.nan
-                bads.append(bad)
-                feats.append(f)
-                pools.append(pv)
-                sig.append(s)
-                if hs is not None:
-                    hsig.append(hs)
-                ends.append(e)
-                if t_ns is not None:
-                    stamps_out.append(self.ring.times()[lo + W - 1])
-        q = self._dec.factor
-        n = sum(len(x) for x in ends)
+        parts = [self._piece(z[a:a + CHUNK], idx[a:a + CHUNK] if t is None else t[idx[a:a + CHUNK] - first_idx],
+                             t is not None)
+                 for a in range(0, z.shape[0], CHUNK)]
+        parts = [p for p in parts if p is not None]
+        if len(parts) == 1:
+            e, stamps, self.bad, self.pool, self.sigma, hs, feats = parts[0]
+        else:
+            dim, pdim, sdim = self.dims
+            e, stamps, self.bad, self.pool, self.sigma, hs, feats = (
+                np.concatenate([p[k] for p in parts]) if parts else empty
+                for k, empty in enumerate((np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, bool),
+                                           np.empty((0, pdim)), np.empty((0, sdim)),
+                                           np.empty((0, self.hankel_rank)), np.empty((0, dim)))))
+        self.end_index = e * self._dec.factor - 1
+        self.end_ns = stamps if t is not None else np.empty(0, np.int64)
+        self.hankel_sigma = hs
+        return feats
 
-        def cat(parts: list[np.ndarray], d: int) -> np.ndarray:
-            return np.concatenate(parts).reshape(n, d) if parts else np.empty((0, d))
-
-        self.end_index = (np.concatenate(ends) * q - 1) if ends else np.empty(0, np.int64)
-        self.end_ns = np.concatenate(stamps_out) if stamps_out else np.empty(0, np.int64)
-        self.bad = np.concatenate(bads) if bads else np.empty(0, bool)
-        self.pool = cat(pools, pdim)
-        self.sigma = cat(sig, sdim)
-        self.hankel_sigma = cat(hsig, hr)
-        return cat(feats, dim)
+    def _piece(self, piece: np.ndarray, stamps: np.ndarray, timed: bool) -> tuple | None:
+        """Push one piece (<= CHUNK decimated samples) to the ring; the outputs of the windows it ends
+        (ends, end stamps, bad, pool, sigma, hankel_sigma, features), None when it ends none."""
+        ring, W, h = self.ring, self.span, self.hop
+        count = ring.total
+        ring.push(piece, stamps)
+        n_new = piece.shape[0]
+        total = count + n_new
+        # windows end at decimated counts c (exclusive end) with c >= W and (c - W) % h == 0
+        first = max(W, count + 1)
+        first += (-(first - W)) % h
+        e = np.arange(first, total + 1, h, dtype=np.int64)
+        x = ring.view()
+        lo = e - W - (total - x.shape[0])  # row of x starting each window
+        self.energy, bad = window_scan(x, lo, self._weights)
+        f, pv, s = self._windows(x, lo, count, n_new)
+        hs = self._hankel_sigma(piece, x, lo)
+        if not len(e):
+            return None
+        if hs is None:
+            hs = np.empty((len(e), 0))
+        if bad.any():
+            f, pv, s, hs = f.copy(), pv.copy(), s.copy(), hs.copy()
+            f[bad], pv[bad], s[bad], hs[bad] = np.nan, np.nan, np.nan, np.nan
+        end_ns = ring.times()[lo + W - 1] if timed else np.empty(0, np.int64)
+        return e, end_ns, bad, pv, s, hs, f
 
     @property
     def dims(self) -> tuple[int, int, int]:  # (feature, pool, sigma) dimensions
