@@ -240,14 +240,18 @@ class Monitor:
         pools = self._feature.pool
         # a window that held a NaN or inf sample is a gap: its statistics are NaN, the tests skip it
         good = np.isfinite(feats).all(axis=1)
-        self._nan_windows += int(n - good.sum())
+        n_good = int(np.count_nonzero(good))
+        self._nan_windows += n - n_good
+        all_good = n_good == n
 
         def spread(v: np.ndarray) -> np.ndarray:  # per good window → per window, NaN for the bad ones
+            if all_good:
+                return v
             out = np.full((n, *v.shape[1:]), np.nan)
             out[good] = v
             return out
 
-        fg = feats[good]
+        fg = feats if all_good else feats[good]
         stat_o = spread(self._omnibus.update(fg) / self._h_omni)
         ratio = stat_o.copy()
         scores = np.zeros((n, q)) if q else None
