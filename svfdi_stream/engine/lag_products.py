@@ -60,22 +60,21 @@ def _finite_row(x, u):
 
 @njit(**JIT)
 def _accumulate(x, xo, u, Qb, src, dst, nl):
-    """Qb[dst] = Qb[src] + Σ_ℓ x(u) x(u-ℓ)ᵀ (x holds count xo at row 0; bad rows count as zero)."""
+    """Qb[dst] = Qb[src] + Σ_ℓ x(u) x(u-ℓ)ᵀ (x holds count xo at row 0; bad rows count as zero), one pass."""
     p = x.shape[1]
-    Qb[dst] = Qb[src]
     iu = u - xo
-    if not _finite_row(x, iu):
-        return
+    fin_u = _finite_row(x, iu)
     for lag in range(1, nl + 1):
         iv = iu - lag
-        if u - lag < 0:
-            break
-        if not _finite_row(x, iv):
-            continue
-        for a in range(p):
-            xa = x[iu, a]
-            for b in range(p):
-                Qb[dst, lag - 1, a, b] += xa * x[iv, b]
+        if fin_u and u - lag >= 0 and _finite_row(x, iv):
+            for a in range(p):
+                xa = x[iu, a]
+                for b in range(p):
+                    Qb[dst, lag - 1, a, b] = Qb[src, lag - 1, a, b] + xa * x[iv, b]
+        else:
+            for a in range(p):
+                for b in range(p):
+                    Qb[dst, lag - 1, a, b] = Qb[src, lag - 1, a, b]
 
 
 @njit(**JIT)
