@@ -56,8 +56,16 @@ def worker(nominal_s: float, duration_s: float, block: int) -> dict:
     mon = Monitor(sig)
     c0 = time.process_time()
     windows = 0
+    # per call, split by the alarm state after it: while an alarm is raised every window also re-runs the
+    # isolation (parameters, modes) on the pool since the onset
+    split = {False: [0.0, 0], True: [0.0, 0]}
     for s in starts:
-        windows += len(mon.update(y[s:s + block], t[s:s + block]).windows)
+        c1 = time.process_time()
+        nw = len(mon.update(y[s:s + block], t[s:s + block]).windows)
+        part = split[bool(mon.alarm)]
+        part[0] += time.process_time() - c1
+        part[1] += nw
+        windows += nw
     cpu_monitor = time.process_time() - c0
 
     feat = Monitor(sig)._feature
@@ -83,6 +91,9 @@ def worker(nominal_s: float, duration_s: float, block: int) -> dict:
             "monitor_us_per_window": cpu_monitor / max(windows, 1) * 1e6,
             "feature_us_per_window": cpu_feature / max(n_feat, 1) * 1e6,
             "monitor_cpu_s_per_hour": cpu_monitor / hours, "feature_cpu_s_per_hour": cpu_feature / hours,
+            "monitor_us_per_window_alarm_clear": split[False][0] / max(split[False][1], 1) * 1e6,
+            "monitor_us_per_window_alarm_raised": split[True][0] / max(split[True][1], 1) * 1e6,
+            "windows_alarm_raised": split[True][1],
             "feature_without_hankel_sigma_cpu_s_per_hour": None if cpu_bare is None else cpu_bare / hours}
 
 
@@ -121,12 +132,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"round {k + 1} {label}: hop {r['config']['hop_s']:g} s, {r['monitor_us_per_window']:.0f} µs/window, "
                   f"{r['monitor_cpu_s_per_hour']:.3f} CPU s/h", file=sys.stderr, flush=True)
     keys = ("windows_per_hour", "monitor_us_per_window", "feature_us_per_window", "monitor_cpu_s_per_hour",
-            "feature_cpu_s_per_hour")
+            "feature_cpu_s_per_hour", "monitor_us_per_window_alarm_clear", "monitor_us_per_window_alarm_raised")
     result = {"benchmark": "window_cost", "nominal_s": args.nominal, "duration_s": args.duration,
               "block": args.block, "rounds": args.rounds, "trees": {}}
     for label, _ in trees:
         rs = runs[label]
-        result["trees"][label] = {"config": rs[0]["config"], **{k: statistics.median(r[k] for r in rs) for k in keys},
+        result["trees"][label] = {"config": rs[0]["config"],
+                                  **{k: statistics.median(r.get(k, float("nan")) for r in rs) for k in keys},
                                   "runs": rs}
         bare = [r.get("feature_without_hankel_sigma_cpu_s_per_hour") for r in rs]
         if all(b is not None for b in bare):
@@ -135,14 +147,15 @@ def main(argv: list[str] | None = None) -> int:
              "", f"`python benchmarks/window_cost.py --before OLD_CHECKOUT` — {args.rounds} alternating rounds, "
              f"median; {args.nominal:g} s nominal, {args.duration:g} s monitored in blocks of {args.block} samples; "
              "CPU time of one process, BLAS single-threaded.", "",
-             "| tree | hop | window | windows/h | monitor µs/window | feature µs/window | monitor CPU s/h "
-             "| feature CPU s/h |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "| tree | hop | window | windows/h | monitor µs/window | (alarm clear / raised) | feature µs/window "
+             "| monitor CPU s/h | feature CPU s/h |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for label, _ in trees:
         r = result["trees"][label]
         c = r["config"]
         lines.append(f"| {label} | {c['hop_s']:g} s | {c['window_s']:g} s | {r['windows_per_hour']:.0f} | "
-                     f"{r['monitor_us_per_window']:.0f} | {r['feature_us_per_window']:.0f} | "
+                     f"{r['monitor_us_per_window']:.0f} | {r['monitor_us_per_window_alarm_clear']:.0f} / "
+                     f"{r['monitor_us_per_window_alarm_raised']:.0f} | {r['feature_us_per_window']:.0f} | "
                      f"{r['monitor_cpu_s_per_hour']:.3f} | {r['feature_cpu_s_per_hour']:.3f} |")
     if len(trees) == 2:
         b, a = (result["trees"][label] for label, _ in trees)
