@@ -51,8 +51,14 @@ def worker(nominal_s: float, duration_s: float, block: int) -> dict:
     y, t = run.y, run.t_ns
     starts = range(0, len(y), block)
 
+    # numba compilation / cache loading outside the timing: a warm-up run long enough to end windows
+    warm = int(round((float(sig.config.window_s) + 5.0) * nominal.rate_hz))
     mon = Monitor(sig)
-    mon.update(y[:block], t[:block])  # numba compilation / caches outside the timing
+    for s in range(0, warm, block):
+        mon.update(y[s:s + block], t[s:s + block])
+    feat = Monitor(sig)._feature
+    for s in range(0, warm, block):
+        feat.update(y[s:s + block])
     mon = Monitor(sig)
     c0 = time.process_time()
     windows = 0
