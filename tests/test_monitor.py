@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from svfdi_stream.detect.monitor import Monitor
 from svfdi_stream.models.plants import get_plant
@@ -131,3 +133,24 @@ def test_per_test_ratios_make_up_the_statistic(signature, k2_run):
     assert (r["accumulated"] >= 0).all()
     mon.update(k2_run.y[:3], k2_run.t_ns[-1] + 1 + np.arange(3))
     assert mon.last_ratios == {}
+
+
+@settings(max_examples=30, deadline=None)
+@given(cap=st.integers(min_value=1, max_value=7), n=st.integers(min_value=0, max_value=30))
+def test_monitor_history_behaves_like_a_bounded_deque(cap, n):
+    """The monitor's per-window history (mirrored array) holds what a deque(maxlen) would, oldest first."""
+    from collections import deque
+
+    from svfdi_stream.detect.monitor import _Trail
+
+    trail, ref = _Trail(cap), deque(maxlen=cap)
+    for k in range(n):
+        row = np.array([k, -k], float)
+        trail.append(row)
+        ref.append(row)
+        assert len(trail) == len(ref)
+        np.testing.assert_array_equal(trail.view(), np.array(ref).reshape(len(ref), 2))
+    ints = _Trail(cap, np.int64)
+    for k in range(n):
+        ints.append(k)
+    assert ints.view().tolist() == list(range(n))[-cap:]
