@@ -42,6 +42,7 @@ from numba import njit
 
 from svfdi_stream.config import JIT
 from svfdi_stream.engine._dense import gram_top, gram_top_vectors, sigma_error
+from svfdi_stream.engine._small import orth_cols
 
 EPS = 2.220446049250313e-16
 LAZY_HOP = 8  # from this hop on, Z = G Q is recomputed per window instead of slid per sample
@@ -170,6 +171,22 @@ def _refresh_products(G, Q, Z, A, S):
     A[:, :] = np.dot(Q.T, Z)
     A[:, :] = 0.5 * (A + A.T)
     S[:, :] = np.dot(Z.T, Z)
+
+
+@njit(**JIT)
+def _power_step(G, Q, Z, A, S):
+    """One step of subspace iteration with the window's G: Q ← orth(Z), Z ≈ G Q on entry (exactly, or slid
+    from the last window by the columns that entered and left), then Z = G Q, A = Qᵀ Z, S = Zᵀ Z exactly.
+
+    One product with G (n² m) and a Cholesky QR (``_small.orth_cols``; Householder if that fails).
+    Q is the last window's basis: the step first turns it towards the new window's dominant subspace
+    (the angle shrinks by about θ_{m+1}/θ_i in direction i), so the Ritz values certified next are those of
+    a basis that has seen this window's G; no certificate is assumed from it (``_certify`` checks them).
+    """
+    if not orth_cols(Z, Q):
+        q, _r = np.linalg.qr(Z)
+        Q[:, :] = q
+    _refresh_products(G, Q, Z, A, S)
 
 
 @njit(**JIT)
@@ -502,6 +519,12 @@ def update_kernel(
     Om = np.empty((m, min(m, 2 * hop)))
     sketch2 = 2 * hop + 2 < m  # later steps: the Ritz vectors with the largest residuals
     Om2 = np.empty((m, min(m, 2 * hop + 2)))
+    # lazy hops below n / 4: the columns that entered and left since the last window (rows of Dt, those that
+    # left negated in Ds) slide Z = G Q to the new window in two products of n × 2h × m, half of one G Q
+    slide = lazy and 4 * hop < n
+    Dt = np.empty((2 * hop if slide else 0, n))
+    Ds = np.empty((2 * hop if slide else 0, n))
+    n_d = -1  # samples in Dt since the last window end (-1: Z is not the last window's G Q, or no window yet)
     n_out = 0
     for k in range(y.shape[0]):
         t = ist[I_T]
@@ -539,6 +562,7 @@ def update_kernel(
                 _gram_at(hist, s, p, L, G, ist, t)
                 _refresh_products(G, Q, Z, A, S)
                 fst[F_MASS_Z] = 0.0
+            n_d = -1
         else:
             # slide the lag products: R_d(u) = R_d(u-1) + y[u+K-1] y[t]ᵀ - y[u-1] y[u-1+d]ᵀ, u = s+L-1-d
             rt = _row(Nr, t, t)
@@ -582,6 +606,14 @@ def update_kernel(
                     for j in range(n):
                         gi[j] += av * va[j] - bv * vb[j]
                 ist[I_G_T] = t
+            if n_d >= 0:
+                if n_d < hop:
+                    for i in range(n):
+                        Dt[2 * n_d, i] = flat[oa + i]
+                        Ds[2 * n_d, i] = flat[oa + i]
+                        Dt[2 * n_d + 1, i] = flat[ob + i]
+                        Ds[2 * n_d + 1, i] = -flat[ob + i]
+                n_d += 1
             if ist[I_HAVE_Q] == 1 and not lazy:
                 alpha[:] = 0.0
                 beta[:] = 0.0
@@ -631,11 +663,17 @@ def update_kernel(
         have_g = False  # G assembled for this window
         tracking = ist[I_MODE] == 0 and ist[I_HAVE_Q] == 1
         iters0 = ist[I_ITERS]
-        if tracking and lazy:  # Z, A, S were not slid sample by sample: one product G Q instead
+        if tracking and lazy:  # Z, A, S were not slid sample by sample: a power step Q ← orth(G Q) instead
             _gram_at(hist, s, p, L, G, ist, t)
             have_g = True
-            _refresh_products(G, Q, Z, A, S)
+            if n_d == hop:  # Z ← G Q of this window from the last one's (only the step's direction uses it)
+                Z[:, :] += np.dot(Ds.T, np.dot(Dt, Q))
+            else:
+                Z[:, :] = np.dot(G, Q)
+            _power_step(G, Q, Z, A, S)
             fst[F_MASS_Z] = 0.0
+            ist[I_ITERS] += 1
+            iters0 = ist[I_ITERS]  # (every lazy window pays it: the block cost counts the steps beyond it)
         if tracking:
             prev_err = np.inf
             fresh = False  # theta/V already hold the Ritz pairs of A (after an expansion step)
@@ -643,7 +681,7 @@ def update_kernel(
             # the last windows needed a step (hop 1 usually does): take it before checking, from Q itself,
             # which saves one Ritz solve; every 16th such window is checked first, to notice when steps stop
             # being needed
-            if ist[I_STEPPED] > 0 and ist[I_STEPPED] % 16 != 0 and n >= 2 * m:
+            if not lazy and ist[I_STEPPED] > 0 and ist[I_STEPPED] % 16 != 0 and n >= 2 * m:
                 _gram_at(hist, s, p, L, G, ist, t)
                 have_g = True
                 sketch = 2 * hop < m
@@ -742,4 +780,6 @@ def update_kernel(
         n_out += 1
         ist[I_WINDOWS] += 1
         ist[I_VALID] = 1
+        # every tracked outcome leaves Z = G Q of this window (refreshed or carried exactly by the steps)
+        n_d = 0 if slide and ist[I_MODE] == 0 and ist[I_HAVE_Q] == 1 else -1
     return n_out
