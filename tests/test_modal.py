@@ -89,3 +89,31 @@ def test_realised_false_alarm_rate_is_within_a_factor_two_of_the_target():
     mon.update(fresh.y, fresh.t_ns)
     alarms = len(mon.summary(0)["alarms"])
     assert 8 <= alarms <= 32, alarms  # 16 expected in 8 h
+
+
+def test_rank_modes_keeps_its_normal_equations_per_precision():
+    """The joint fit's P Jp and Jpᵀ P Jp are kept between calls, but only for the precision they came from."""
+    import numpy as np
+
+    from svfdi_stream.detect.modal import ModalDirections, rank_modes
+
+    rng = np.random.default_rng(7)
+    d, n = 12, 3
+    modal = ModalDirections(np.array([0.3, 0.6, 0.9]), np.full(n, 0.005), rng.standard_normal((d, 2 * n)),
+                            rng.standard_normal((d, 2 * n)), "test")
+    A = rng.standard_normal((d, d))
+    P1, P2 = A @ A.T + d * np.eye(d), np.eye(d)
+    e = modal.Jp @ np.array([0.0, 0.0, 2.0, 0.1, 0.0, 0.0]) + 0.01 * rng.standard_normal(d)
+
+    def plain(P):
+        G = modal.Jp.T @ P @ modal.Jp
+        G = G + 1e-9 * np.trace(G) / G.shape[0] * np.eye(G.shape[0])
+        return np.linalg.solve(G, modal.Jp.T @ P @ e)
+
+    for P in (P1, P1, P2, P1):  # the second P1 from the cache, P2 and the last P1 recomputed
+        got = rank_modes(modal, P, e)
+        theta = plain(P)
+        assert got[0].mode == 2
+        by_mode = {m.mode: m for m in got}
+        assert np.allclose([by_mode[i + 1].frequency_shift for i in range(n)], theta[0::2], rtol=1e-10, atol=1e-12)
+        assert np.allclose([by_mode[i + 1].damping_shift for i in range(n)], theta[1::2], rtol=1e-10, atol=1e-12)

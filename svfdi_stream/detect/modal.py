@@ -153,13 +153,24 @@ def modal_directions(feature, decimated: list[np.ndarray], pools: np.ndarray, *,
     return ModalDirections(f, zeta, np.array(Jcols).T, np.array(Jpcols).T, src)
 
 
+def _normal_equations(modal: ModalDirections, precision: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """P Jp and the (regularised) Jpᵀ P Jp of the joint fit: fixed per signature, so kept for the precision
+    they were made with (a raised alarm re-ranks the modes on every window; these were most of its cost)."""
+    cached = getattr(modal, "_normal", None)
+    if cached is None or cached[0] is not precision:
+        Jp = modal.Jp
+        PJ = precision @ Jp
+        G = Jp.T @ PJ
+        G = G + 1e-9 * np.trace(G) / G.shape[0] * np.eye(G.shape[0])
+        cached = (precision, PJ, G)
+        modal._normal = cached
+    return cached[1], cached[2]
+
+
 def rank_modes(modal: ModalDirections, precision: np.ndarray, deviation: np.ndarray,
                covered: float = 1.0) -> tuple[ModeShift, ...]:
     """Per mode the frequency / damping shift of the joint fit and its share of the deviation, best first."""
-    Jp = modal.Jp
-    PJ = precision @ Jp
-    G = Jp.T @ PJ
-    G = G + 1e-9 * np.trace(G) / G.shape[0] * np.eye(G.shape[0])
+    PJ, G = _normal_equations(modal, precision)
     theta = np.linalg.solve(G, PJ.T @ deviation)
     total = max(float(deviation @ precision @ deviation), 1e-300)
     out = []
