@@ -118,3 +118,21 @@ def test_a_train_of_impulses_chooses_phase_locked_singular_values():
     assert abs(periods - round(periods)) < 0.05 and periods >= 1
     amb = simulate(plant, duration_s=3600, seed=32).y
     assert auto_configure([amb], rate_hz=100.0).feature == "subspace"
+
+
+def test_impulse_check_is_scale_free_and_quiet_near_the_float_range():
+    """The data-kind check gives the same verdict at 1 and 1e300 (no overflow of fourth powers, no inf / inf)."""
+    import warnings
+
+    from svfdi_stream.detect.autoconfig import _impulse_like
+
+    rng = np.random.default_rng(0)
+    y = rng.standard_normal((2000, 3))
+    y[:, 2] = 0.0  # a dead channel
+    spiky = y.copy()
+    spiky[::200, :2] *= 50
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for data, impulse in ((y, False), (spiky, True)):
+            assert _impulse_like([data]) == _impulse_like([data * 1e300])
+            assert _impulse_like([data])[0] is impulse

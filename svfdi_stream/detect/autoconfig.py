@@ -136,12 +136,20 @@ def _impulse_like(segments: list[np.ndarray]) -> tuple[bool, str]:
             continue
         d2 = np.diff(y, 2, axis=0)
         d2 = d2 - d2.mean(0)
-        v = (d2 ** 2).mean(0)
-        k = np.where(v > 0, (d2 ** 4).mean(0) / np.maximum(v, 1e-300) ** 2 - 3.0, 0.0)
+        # kurtosis is scale-free: divide by each channel's largest |value| first, so that values near the float
+        # range (a hostile or broken recording) neither overflow the fourth powers nor give inf / inf
+        top = np.abs(d2).max(axis=0)
+        ok = (top > 0) & np.isfinite(top)
+        u = d2[:, ok] / top[ok]
+        v = (u ** 2).mean(0)
+        k = np.zeros(1) if not ok.any() else (u ** 4).mean(0) / v ** 2 - 3.0
         kurt = max(kurt, float(k.max()))
         q = y.shape[0] // 8
-        first = np.sqrt(((y[:q] - y.mean(0)) ** 2).mean())
-        last = np.sqrt(((y[-q:] - y.mean(0)) ** 2).mean())
+        c = y - y.mean(0)
+        big = float(np.abs(c).max())
+        c = c / big if 0 < big < np.inf else c  # (the rms ratio is scale-free too)
+        first = np.sqrt((c[:q] ** 2).mean())
+        last = np.sqrt((c[-q:] ** 2).mean())
         decay = max(decay, float(first / max(last, 1e-300)))
     if kurt > 10.0:
         return True, f"second differences are spiky (excess kurtosis {kurt:.0f} > 10): impulse-like data"
