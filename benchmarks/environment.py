@@ -14,7 +14,10 @@ Per plant, signatures learned from one day (seed 11, 24 h from midnight):
 - ``projection``: q1..q4, the directions of slow nominal variation rejected (no condition channel);
 - ``condition T``: q1..q4 monitored, T as a condition channel (reference a function of T, plus any slow
   variation left);
-- ``outputs, model-free`` and ``condition T, model-free``: the same without fault directions.
+- ``outputs, model-free`` and ``condition T, model-free``: the same without fault directions (modal
+  directions: per identified mode its frequency, damping and shape, :mod:`svfdi_stream.detect.modal`);
+- ``condition T, model-free, no shapes``: the modal directions without the shape directions (frequency
+  and damping only, the model-free set before they were added).
 
 Scored on data the signatures did not see:
 
@@ -57,13 +60,15 @@ ENV = "daily=8,walk=0.5,coef=springs:-0.4%,record=T"
 PHASES = {"coldest 03:00": 3.0, "rising 09:00": 9.0, "warmest 15:00": 15.0, "falling 21:00": 21.0}
 BEFORE_S, AFTER_S, TARGET_S = 1800.0, 900.0, 600.0
 SPRINGS = ("k1", "k2", "k3", "k4")
-SIGNATURES = {  # name: (monitor T as a channel, condition channels, reject slow variation, model directions)
-    "T monitored": (True, (), False, False),
-    "outputs": (False, (), False, True),
-    "projection": (False, (), True, True),
-    "condition T": (True, ("T",), True, True),
-    "outputs, model-free": (False, (), False, False),
-    "condition T, model-free": (True, ("T",), True, False),
+SIGNATURES = {  # name: (monitor T as a channel, condition channels, reject slow variation, model directions,
+    #                      further options of Signature.learn)
+    "T monitored": (True, (), False, False, {}),
+    "outputs": (False, (), False, True, {}),
+    "projection": (False, (), True, True, {}),
+    "condition T": (True, ("T",), True, True, {}),
+    "outputs, model-free": (False, (), False, False, {}),
+    "condition T, model-free, no shapes": (True, ("T",), True, False, {"modal_shapes": False}),
+    "condition T, model-free": (True, ("T",), True, False, {}),
 }
 QUICK_SIGNATURES = ("outputs", "projection", "condition T")
 
@@ -127,9 +132,10 @@ def run_plant(job: dict) -> dict:
     learn = simulate(plant, duration_s=day_s, rate_hz=RATE_HZ, seed=11, environment=_env())
     sigs, learned = {}, {}
     for name in job["signatures"]:
-        with_t, conditions, reject, model = SIGNATURES[name]
+        with_t, conditions, reject, model, extra = SIGNATURES[name]
         cols = _columns(SIGNATURES[name], learn.channels)
         opts = {"model": plant, "model_options": {"parameters": list(SPRINGS)}} if model else {}
+        opts |= extra
         t = time.time()
         sig = Signature.learn(learn.y[:, cols], rate_hz=RATE_HZ, channels=learn.channels[cols],
                               conditions=conditions, nominal_variation=reject, **opts)
@@ -308,10 +314,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="6 h fresh days, k3 only, three signatures")
     ap.add_argument("--workers", type=int, default=2, help="processes (at most 2; one plant each)")
     ap.add_argument("--plants", default="chain4,chain4-other")
+    ap.add_argument("--signatures", help="a subset of the signatures, separated by semicolons (default: all; "
+                                         "--quick: three)")
     ap.add_argument("-o", "--output", default=str(Path(__file__).parent / "results" / "environment"))
     args = ap.parse_args(argv)
     t0 = time.time()
     names = list(QUICK_SIGNATURES if args.quick else SIGNATURES)
+    if args.signatures:
+        names = [n.strip() for n in args.signatures.split(";") if n.strip()]
+        unknown = [n for n in names if n not in SIGNATURES]
+        if unknown:
+            ap.error(f"unknown signature(s) {', '.join(unknown)}; known: {', '.join(SIGNATURES)}")
     jobs = [{"plant": p, "test_s": 6 * 3600.0 if args.quick else 86400.0, "signatures": names,
              "springs": ["k3"] if args.quick else list(SPRINGS)} for p in args.plants.split(",")]
     workers = max(1, min(2, args.workers, len(jobs)))

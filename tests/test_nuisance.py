@@ -114,6 +114,7 @@ def cycle():
         "plant": plant,
         "condition": Signature.learn(learn.y, rate_hz=20, channels=learn.channels, conditions=("T",), **options),
         "projection": Signature.learn(learn.y[:, :4], rate_hz=20, channels=learn.channels[:4], **options),
+        "model-free": Signature.learn(learn.y, rate_hz=20, channels=learn.channels, conditions=("T",)),
     }
 
 
@@ -156,6 +157,40 @@ def test_a_fresh_cycle_adds_no_alarm_and_a_spring_drop_raises_one(cycle, kind):
     latest = alarms[0]["isolation"][0]  # the estimate on every window since the onset, at the end
     assert latest["parameter"] == "k3" and -0.065 < latest["drift"] < -0.035
     assert alarms[0]["nominal_variation"] < 0.5
+
+
+def _captured(J, P, a):
+    """The share of a's P-energy in the span of J's columns."""
+    PJ = P @ J
+    return float(a @ PJ @ np.linalg.solve(J.T @ PJ, PJ.T @ a)) / float(a @ P @ a)
+
+
+def test_shape_directions_keep_a_spring_drop_visible_past_the_rejected_temperature(cycle):
+    # a spring drop's frequency signature lies mostly along the uniform shift a temperature causes, so
+    # the frequency and damping directions keep little of it once the temperature's directions are
+    # rejected; the mode-shape directions (a uniform stiffness change leaves the shapes) keep much more
+    sig = cycle["condition"]
+    modal, P = sig.modal, sig.precision
+    assert modal.per_mode == 5  # frequency, damping and three shapes per mode (4 channels, 4 modes)
+    fd = [c for i in range(modal.modes) for c in modal.columns(i)[:2]]
+    for j, name in enumerate(sig.directions.parameters):
+        a = sig.directions.J[:, j]
+        with_shapes, without = _captured(modal.J, P, a), _captured(modal.J[:, fd], P, a)
+        assert with_shapes > 0.3 and with_shapes > 2.5 * without, (name, with_shapes, without)
+
+
+def test_model_free_a_fresh_cycle_adds_no_alarm_and_a_spring_drop_names_the_moved_modes(cycle):
+    sig, plant = cycle["model-free"], cycle["plant"]
+    assert sig.directions is None and sig.thresholds["tests"]["accumulated"]["basis"] == "modal"
+    fresh = simulate(plant, duration_s=10800, rate_hz=20, seed=102, environment=parse_environment(CYCLE))
+    still = simulate(plant, duration_s=10800, rate_hz=20, seed=102, environment=parse_environment("record=T"))
+    assert len(_replay(sig, fresh.y)["alarms"]) <= min(1, len(_replay(sig, still.y)["alarms"]))
+    drop = simulate(plant, duration_s=2700, rate_hz=20, seed=105, environment=parse_environment(CYCLE),
+                    fault=parse_fault("k3:-5%@1800s"))
+    alarms = _replay(sig, drop.y)["alarms"]
+    assert len(alarms) == 1 and 1800 < alarms[0]["raised_s"] < 1800 + 600
+    shift = np.abs(plant.modes(plant.drifted("k3", -0.05)).frequency_hz / plant.modes().frequency_hz - 1)
+    assert alarms[0]["modes_at_raise"][0]["mode"] in set(np.argsort(-shift)[:2] + 1)  # modes 3, 1
 
 
 def test_an_alarm_along_nominal_variation_says_so(cycle):

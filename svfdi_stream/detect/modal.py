@@ -1,4 +1,4 @@
-"""Model-free fault directions: one per identified mode's frequency and one per its damping.
+"""Model-free fault directions: per identified mode its frequency, its damping and its shape.
 
 With no model and no labelled recordings the nominal data still say which changes the subspace feature
 would see: the plant's modes. :func:`modal_directions`
@@ -14,12 +14,24 @@ would see: the plant's modes. :func:`modal_directions`
    so a damping change shows mostly through that energy). The change ΔR_k of the model correlations gives
    the change ΔH of the correlation Hankel (blocks R_(i+j+1)), hence ΔZ = Lf ΔH Rp of every window's pool
    vector (see :class:`svfdi_stream.detect.features.SubspaceFeature`);
-4. J = the mean over nominal windows of the per-window (ridge-regularised) tilt of Z_w + ΔZ(±δ), by
+4. turns one mode's shape at a time: φ_i (the leading left singular vector of [α_i β_i]) towards u, for u
+   each of the shapes of the (up to ``SHAPE_NEIGHBOURS``) modes nearest in frequency, made orthonormal
+   and orthogonal to φ_i (to first order a stiffness change mixes a mode with the others, ∝ 1/(ω_i² -
+   ω_j²)): α_i → α_i + u φ_iᵀ α_i + α_i φ_i uᵀ, the same for β_i (outputs and references turn alike);
+5. J = the mean over nominal windows of the per-window (ridge-regularised) tilt of Z_w + ΔZ(±δ), by
    central differences; Jp the same for the unregularised tilt of the pooled Z.
+
+Why the shapes: a temperature that scales every stiffness alike moves every frequency by the same factor
+and leaves the mode shapes as they are, while the loss of one spring moves the frequencies by unequal
+amounts, mostly along that same uniform shift (k3 of chain4 -5 %: -0.61, -0.28, -0.77, -0.90 %), and
+turns the shapes. Once the directions of nominal variation are rejected (:mod:`svfdi_stream.detect.nuisance`)
+the frequency and damping directions keep little of a spring drop: on chain4 under a ±8 °C daily cycle
+they span 2-8 % of a 5 % drop's noncentrality (model direction, condition-indexed precision), with the
+shape directions 28-64 % (k1, k2 least, k3, k4 most).
 
 An alarm then reports, per mode, the frequency and damping shifts of a joint least-squares fit of all
 modal directions to the deviation pooled since the onset, and the share of the deviation the mode's
-directions explain (``score``), best first.
+frequency and damping directions explain (``score``), best first: the moved modes, not the turned ones.
 """
 
 from __future__ import annotations
@@ -31,10 +43,14 @@ import numpy as np
 from svfdi_stream.errors import DataError, SvfdiError
 from svfdi_stream.results import ModeShift
 
-__all__ = ["ModalDirections", "modal_directions", "rank_modes", "KINDS"]
+__all__ = ["ModalDirections", "modal_directions", "modal_groups", "rank_modes", "KINDS"]
 
 KINDS = ("frequency", "damping")
-STEPS = {"frequency": 0.005, "damping": 0.05}
+STEPS = {"frequency": 0.005, "damping": 0.05, "shape": 0.02}
+#: per mode, the shape directions mix in the shapes of at most this many modes nearest in frequency
+SHAPE_NEIGHBOURS = 3
+#: poles closer than this in relative frequency, with shapes of MAC above POLE_MAC, are one mode
+POLE_GAP, POLE_MAC = 0.05, 0.9
 #: exponents of the mode's variance in its frequency and its damping ratio (position outputs, broadband forces)
 ENERGY_EXPONENT = {"frequency": -3.0, "damping": -1.0}
 MAX_MODES = 8
@@ -46,25 +62,29 @@ class ModalDirections:
 
     frequency_hz: np.ndarray  # (n,) identified nominal frequencies
     damping_ratio: np.ndarray  # (n,)
-    J: np.ndarray  # (d, 2n) per-window feature
-    Jp: np.ndarray  # (dp, 2n) pooled feature
+    J: np.ndarray  # (d, c n) per-window feature
+    Jp: np.ndarray  # (dp, c n) pooled feature
     source: str
+    per_mode: int = len(KINDS)  # c: frequency, damping, then c - 2 shape directions
 
     @property
     def modes(self) -> int:
         return int(self.frequency_hz.size)
 
     def columns(self, mode: int) -> list[int]:
-        return [len(KINDS) * mode + k for k in range(len(KINDS))]
+        return [self.per_mode * mode + k for k in range(self.per_mode)]
 
     def to_json(self) -> dict:
         return {"frequency_hz": self.frequency_hz.tolist(), "damping_ratio": self.damping_ratio.tolist(),
-                "kinds": list(KINDS), "J": self.J.tolist(), "Jp": self.Jp.tolist(), "source": self.source}
+                "kinds": list(KINDS) + ["shape"] * (self.per_mode - len(KINDS)), "J": self.J.tolist(),
+                "Jp": self.Jp.tolist(), "source": self.source}
 
     @staticmethod
     def from_json(d: dict) -> ModalDirections:
-        return ModalDirections(np.asarray(d["frequency_hz"], float), np.asarray(d["damping_ratio"], float),
-                               np.asarray(d["J"], float), np.asarray(d["Jp"], float), str(d["source"]))
+        f = np.asarray(d["frequency_hz"], float)
+        J = np.asarray(d["J"], float)
+        return ModalDirections(f, np.asarray(d["damping_ratio"], float), J, np.asarray(d["Jp"], float),
+                               str(d["source"]), len(d.get("kinds", KINDS)))
 
 
 def ridge_tilt(Z: np.ndarray, r: int, ridge: float) -> np.ndarray:
@@ -84,11 +104,13 @@ def _block_hankel(R: np.ndarray, L: int) -> np.ndarray:
     return R[idx].transpose(0, 2, 1, 3).reshape(L * p, L * p)
 
 
-def modal_directions(feature, decimated: list[np.ndarray], pools: np.ndarray, *, dt: float) -> ModalDirections:
+def modal_directions(feature, decimated: list[np.ndarray], pools: np.ndarray, *, dt: float,
+                     shapes: bool = True) -> ModalDirections:
     """Modal directions of a subspace ``feature`` (a fresh :class:`SubspaceFeature`) from the decimated,
     not yet standardised nominal segments and the nominal windows' pool vectors (n, (r + m) r).
 
-    Raises :class:`~svfdi_stream.errors.DataError` when no mode can be identified.
+    ``shapes``: also the mode-shape directions (step 5 of the module docstring). Raises
+    :class:`~svfdi_stream.errors.DataError` when no mode can be identified.
     """
     from svfdi_stream.models.era import correlation_sums, identify
 
@@ -102,9 +124,12 @@ def modal_directions(feature, decimated: list[np.ndarray], pools: np.ndarray, *,
         raise DataError(f"no modes identified from the nominal data ({err})") from None
     if len(res) == 0:
         raise DataError("no modes identified from the nominal data")
-    keep = np.argsort(-np.asarray(res.mac))[:MAX_MODES]
-    keep = np.sort(keep)
+    keep = np.argsort(-np.asarray(res.mac))[:2 * MAX_MODES]  # poles; a mode may hold several
+    keep = keep[np.argsort(np.asarray(res.frequency_hz)[keep], kind="stable")]
     f, zeta = np.asarray(res.frequency_hz)[keep], np.asarray(res.damping_ratio)[keep]
+    mac = np.asarray(res.mac)[keep]
+    era_shapes = np.asarray(res.shapes)[keep]
+    era_shapes = era_shapes / np.maximum(np.linalg.norm(era_shapes, axis=1), 1e-300)[:, None]
     # nominal correlations, lags 0..4L, pooled over segments
     kmax = 4 * L
     S, cnt = 0.0, 0.0
@@ -113,24 +138,50 @@ def modal_directions(feature, decimated: list[np.ndarray], pools: np.ndarray, *,
             s, c = correlation_sums(seg, kmax, list(range(seg.shape[1])))
             S, cnt = S + s, cnt + c
     R = S / np.asarray(cnt)[:, None, None]
-    lam = -zeta * 2 * np.pi * f + 1j * 2 * np.pi * f * np.sqrt(np.maximum(1 - zeta ** 2, 0))
     k = np.arange(1, kmax + 1)
+    p = R.shape[1]
 
-    def basis(lmb: np.ndarray) -> np.ndarray:  # (kmax, 2n): Re z^k, Im z^k per mode
+    def poles(freq: np.ndarray, damp: np.ndarray) -> np.ndarray:
+        return -damp * 2 * np.pi * freq + 1j * 2 * np.pi * freq * np.sqrt(np.maximum(1 - damp ** 2, 0))
+
+    def basis(lmb: np.ndarray) -> np.ndarray:  # (kmax, 2n): Re z^k, Im z^k per pole
         zk = np.exp(np.outer(k, lmb) * dt)
         return np.hstack([zk.real, zk.imag])
 
-    B0 = basis(lam)
-    p = R.shape[1]
-    coef, *_ = np.linalg.lstsq(B0, R[1:].reshape(kmax, p * p), rcond=None)  # (2n, p²)
+    def fit(freq, damp):  # the residues (2n, p²) of the poles in the nominal correlations
+        B = basis(poles(freq, damp))
+        return B, np.linalg.lstsq(B, R[1:].reshape(kmax, p * p), rcond=None)[0]
+
+    # poles of one mode (a smeared peak) become one pole at their residue-energy weighted mean: two close
+    # poles fit a smeared peak with large residues that nearly cancel, and turning those amplifies noise
+    groups = sorted(pole_groups(f, era_shapes), key=lambda g: -mac[g].max())[:MAX_MODES]
+    groups = sorted(groups, key=lambda g: f[g[0]])
+    n_poles = sum(map(len, groups))
+    if any(len(g) > 1 for g in groups):
+        _, coef = fit(f, zeta)
+        energy = np.linalg.norm(coef.reshape(2, f.size, p * p), axis=(0, 2)) ** 2 + 1e-300
+        f, zeta = (np.array([np.average(v[g], weights=energy[g]) for g in groups]) for v in (f, zeta))
+    else:
+        f, zeta = f[[g[0] for g in groups]], zeta[[g[0] for g in groups]]
+    B0, coef = fit(f, zeta)
     n = f.size
+    lam = poles(f, zeta)
     Zw = pools[np.linspace(0, len(pools) - 1, min(len(pools), 400)).astype(int)]
     Zbar = pools.mean(axis=0)
+
+    def response(dR: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # model correlations moved by dR (kmax, p²)
+        dRk = np.concatenate([np.zeros((1, p * p)), dR]).reshape(kmax + 1, p, p)
+        dZ = (feature._Lf @ _block_hankel(dRk, L) @ feature._Rp).ravel()
+        return ridge_tilt(Zw + dZ, r, ref.ridge).mean(axis=0), feature.from_pooled(Zbar + dZ)
+
+    n_shape = min(SHAPE_NEIGHBOURS, n - 1, p - 1) if shapes else 0
+    phis = np.array([mode_shape(coef, i, n, p) for i in range(n)])
     Jcols, Jpcols = [], []
     for i in range(n):
+        moves = []
         for kind in KINDS:
             h = STEPS[kind]
-            feats, pooled = [], []
+            dRs = []
             for sgn in (+1.0, -1.0):
                 lm = lam.copy()
                 scale = np.ones(2 * n)
@@ -141,16 +192,82 @@ def modal_directions(feature, decimated: list[np.ndarray], pools: np.ndarray, *,
                     zz = zz * (1 + sgn * h)
                 lm[i] = -zz * w + 1j * w * np.sqrt(max(1 - zz ** 2, 0))
                 scale[[i, n + i]] = (1 + sgn * h) ** ENERGY_EXPONENT[kind]
-                dR = (basis(lm) * scale) @ coef - B0 @ coef  # (kmax, p²)
-                dRk = np.concatenate([np.zeros((1, p * p)), dR]).reshape(kmax + 1, p, p)
-                dZ = (feature._Lf @ _block_hankel(dRk, L) @ feature._Rp).ravel()
-                feats.append(ridge_tilt(Zw + dZ, r, ref.ridge).mean(axis=0))
-                pooled.append(feature.from_pooled(Zbar + dZ))
-            Jcols.append((feats[0] - feats[1]) / (2 * h))
-            Jpcols.append((pooled[0] - pooled[1]) / (2 * h))
+                dRs.append((basis(lm) * scale) @ coef - B0 @ coef)  # (kmax, p²)
+            moves.append((h, dRs))
+        h = STEPS["shape"]
+        for u in shape_moves(phis, i, f, n_shape):
+            dRs = []
+            for sgn in (+1.0, -1.0):
+                turned = [rotate_residue(coef[c].reshape(p, p), phis[i], sgn * h * u).ravel() for c in (i, n + i)]
+                dRs.append(np.outer(B0[:, i], turned[0]) + np.outer(B0[:, n + i], turned[1]))
+            moves.append((h, dRs))
+        for h, dRs in moves:
+            (fa, pa), (fb, pb) = response(dRs[0]), response(dRs[1])
+            Jcols.append((fa - fb) / (2 * h))
+            Jpcols.append((pa - pb) / (2 * h))
     src = (f"modes identified from the nominal data (NExT/ERA, order {res.order}); directions from the modal "
            "model of the nominal correlations")
-    return ModalDirections(f, zeta, np.array(Jcols).T, np.array(Jpcols).T, src)
+    if n_poles > n:
+        src += f"; {n_poles} poles as {n} modes (poles within {POLE_GAP:.0%} in frequency with one shape)"
+    return ModalDirections(f, zeta, np.array(Jcols).T, np.array(Jpcols).T, src, len(KINDS) + n_shape)
+
+
+def pole_groups(f: np.ndarray, phis: np.ndarray) -> list[list[int]]:
+    """Poles (sorted by frequency) grouped into modes: neighbours within ``POLE_GAP`` in frequency whose
+    (unit, complex) identified shapes agree (MAC above ``POLE_MAC``) are one mode. Nominal data over
+    changing conditions (a day of temperature moves every frequency by a percent or two) smear each mode's
+    peak and the identification fits it with two or more poles (chain4 over a ±8 °C day: 7 poles for 4
+    modes); as separate modes they would split one mode's evidence and its name."""
+    groups: list[list[int]] = []
+    for j in range(f.size):
+        if groups:
+            last = groups[-1][-1]
+            if f[j] / f[last] - 1 < POLE_GAP and abs(np.vdot(phis[j], phis[last])) ** 2 > POLE_MAC:
+                groups[-1].append(j)
+                continue
+        groups.append([j])
+    return groups
+
+
+def mode_shape(coef: np.ndarray, i: int, n: int, p: int) -> np.ndarray:
+    """Mode i's unit output shape: the leading left singular vector of its residues [α_i β_i]."""
+    return np.linalg.svd(np.hstack([coef[i].reshape(p, p), coef[n + i].reshape(p, p)]))[0][:, 0]
+
+
+def shape_moves(shapes: np.ndarray, i: int, f: np.ndarray, count: int) -> list[np.ndarray]:
+    """``count`` orthonormal directions, orthogonal to mode i's shape, that it mixes in as a stiffness
+    changes: to first order a mode's shape moves along the others' (∝ 1/(ω_i² - ω_j²), so the nearest in
+    frequency first), completed by the rest of the orthogonal complement where they are nearly parallel."""
+    if count <= 0:
+        return []
+    phi = shapes[i]
+    near = [j for j in np.argsort(np.abs(f - f[i]), kind="stable") if j != i][:count]
+    basis = [phi]
+    for j in near:
+        v = shapes[j] - sum((b @ shapes[j]) * b for b in basis)
+        if np.linalg.norm(v) > 0.1:
+            basis.append(v / np.linalg.norm(v))
+    if len(basis) < count + 1:  # complete with the complement of what is taken
+        U = np.linalg.svd(np.column_stack(basis), full_matrices=True)[0]
+        basis += [U[:, k] for k in range(len(basis), count + 1)]
+    return basis[1:count + 1]
+
+
+def rotate_residue(res: np.ndarray, phi: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """First-order change of a mode's residue (p × p, outputs × references) when its shape φ turns
+    towards u (|u| the angle) on both sides: Δ = u φᵀ res + res φ uᵀ."""
+    return np.outer(u, phi @ res) + np.outer(res @ phi, u)
+
+
+def modal_groups(modal: ModalDirections) -> list[list[int]]:
+    """Hypotheses of the accumulated test on modal directions: every mode's frequency and damping (what a
+    change of the modes' stiffness or damping shows), the same with every shape direction (what a local
+    change shows beside a uniform one), and each mode's frequency and damping alone."""
+    fd = [modal.columns(i)[:len(KINDS)] for i in range(modal.modes)]
+    groups = [sum(fd, [])]
+    if modal.per_mode > len(KINDS):
+        groups.append(list(range(modal.J.shape[1])))
+    return groups + fd
 
 
 def _normal_equations(modal: ModalDirections, precision: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -169,14 +286,15 @@ def _normal_equations(modal: ModalDirections, precision: np.ndarray) -> tuple[np
 
 def rank_modes(modal: ModalDirections, precision: np.ndarray, deviation: np.ndarray,
                covered: float = 1.0) -> tuple[ModeShift, ...]:
-    """Per mode the frequency / damping shift of the joint fit and its share of the deviation, best first."""
+    """Per mode the frequency / damping shift of the joint fit (over every column, shapes included) and the
+    share of the deviation its frequency and damping columns explain, best first."""
     PJ, G = _normal_equations(modal, precision)
     theta = np.linalg.solve(G, PJ.T @ deviation)
     total = max(float(deviation @ precision @ deviation), 1e-300)
     out = []
     for i in range(modal.modes):
-        c = modal.columns(i)
-        th = theta[c]
+        c = modal.columns(i)[:len(KINDS)]  # the shape columns take their part of the fit, the score is the
+        th = theta[c]  # share of the mode's frequency and damping (the moved modes, not the reshaped ones)
         share = float(np.clip(th @ G[np.ix_(c, c)] @ th / total, 0.0, 1.0))
         out.append(ModeShift(i + 1, float(modal.frequency_hz[i]), float(th[0] / covered), float(th[1] / covered),
                              share))

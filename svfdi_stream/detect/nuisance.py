@@ -91,19 +91,20 @@ class NominalVariation:
     eigenvalues: list[float] = field(default_factory=list)  # slow/noise ratios, largest first
     noise_level: float = 0.0
     condition_range: list[list[float]] = field(default_factory=list)
+    reject_conditions: bool = True  # the condition's own directions B join N
 
     # ------------------------------------------------------------------ fitting
     @classmethod
     def fit(cls, X: list[np.ndarray], *, conditions: list[np.ndarray] | None = None, names: tuple[str, ...] = (),
             run: int, hop_s: float, subspace: bool = True, max_rank: int = MAX_RANK,
-            factor: float = FACTOR) -> NominalVariation:
+            factor: float = FACTOR, reject_conditions: bool = True) -> NominalVariation:
         """From nominal window features X (one (n_i, d) array per contiguous segment) and, with condition
         channels ``names``, their per-window condition values ((n_i, nc) per segment)."""
         Xs = [np.asarray(x, float) for x in X if len(x)]
         if not Xs:
             raise DataError("no nominal windows to learn the nominal variation from")
         d = Xs[0].shape[1]
-        model = cls(conditions=tuple(names))
+        model = cls(conditions=tuple(names), reject_conditions=bool(reject_conditions))
         if names:
             if conditions is None or len(conditions) != len(X):
                 raise ConfigError("condition values are needed per segment", field="--condition")
@@ -128,7 +129,7 @@ class NominalVariation:
             model._fit_subspace(Xs, d=d, run=run, hop_s=hop_s, max_rank=max_rank, factor=factor)
         else:
             model.N = np.zeros((d, 0))
-        if names:  # the condition's own directions are rejected too (no trust in extrapolation)
+        if names and model.reject_conditions:  # the condition's own directions too (no trust in extrapolation)
             Bn = model.B / np.maximum(np.linalg.norm(model.B, axis=0), 1e-300)
             model.N = np.hstack([Bn, model.N])
         return model
@@ -173,6 +174,10 @@ class NominalVariation:
         return int(self.N.shape[1])
 
     @property
+    def _condition_rank(self) -> int:
+        return 2 * len(self.conditions) if self.reject_conditions else 0
+
+    @property
     def active(self) -> bool:
         return bool(self.conditions) or self.rank > 0
 
@@ -212,9 +217,9 @@ class NominalVariation:
             rng = ", ".join(f"{n} {a:.3g}..{b:.3g}" for n, (a, b) in zip(self.conditions, self.condition_range,
                                                                           strict=True))
             parts.append(f"reference as a quadratic function of {rng}")
-        slow = self.rank - 2 * len(self.conditions)
-        if self.conditions:
-            parts[-1] += f", its {2 * len(self.conditions)} direction(s) rejected"
+        slow = self.rank - self._condition_rank
+        if self._condition_rank:
+            parts[-1] += f", its {self._condition_rank} direction(s) rejected"
         if slow:
             parts.append(f"{slow} direction(s) of slow nominal variation rejected (slow variance "
                          + ", ".join(f"{v:.3g}" for v in self.eigenvalues[:slow]) + " x the noise level)")
@@ -230,7 +235,7 @@ class NominalVariation:
         return {"conditions": list(self.conditions), "center": self.center.tolist(), "spread": self.spread.tolist(),
                 "B": self.B.tolist(), "phi_mean": self.phi_mean.tolist(), "N": self.N.tolist(),
                 "eigenvalues": self.eigenvalues, "noise_level": self.noise_level,
-                "condition_range": self.condition_range}
+                "condition_range": self.condition_range, "reject_conditions": self.reject_conditions}
 
     @classmethod
     def from_json(cls, doc: dict[str, Any], *, d: int) -> NominalVariation:
@@ -240,7 +245,7 @@ class NominalVariation:
                                                                                                   2 * nc),
                 np.asarray(doc["phi_mean"], float).reshape(2 * nc), np.asarray(doc["N"], float).reshape(d, -1),
                 [float(v) for v in doc.get("eigenvalues", [])], float(doc.get("noise_level", 0.0)),
-                [list(map(float, r)) for r in doc.get("condition_range", [])])
+                [list(map(float, r)) for r in doc.get("condition_range", [])], bool(doc.get("reject_conditions", True)))
         return m
 
 

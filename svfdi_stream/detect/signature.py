@@ -61,7 +61,7 @@ from svfdi_stream.detect.isolation import (
     labelled_directions,
     model_directions,
 )
-from svfdi_stream.detect.modal import ModalDirections, modal_directions
+from svfdi_stream.detect.modal import ModalDirections, modal_directions, modal_groups
 from svfdi_stream.detect.nuisance import ConditionWindows, NominalVariation
 from svfdi_stream.errors import ConfigError, DataError, SignatureError
 
@@ -163,7 +163,8 @@ class Signature:
               model_options: dict | None = None, fault_recordings: Sequence[tuple[str, float, np.ndarray, str]] = (),
               sources: Sequence[dict] = (), command: str = "", conditions: Sequence[str] = (),
               nominal_variation: bool = True, test: str = "accumulated",
-              surrogate_hours: float = DEFAULT_SURROGATE_HOURS, modal_isolation: bool = True) -> Signature:
+              surrogate_hours: float = DEFAULT_SURROGATE_HOURS, modal_isolation: bool = True,
+              reject_conditions: bool = True, modal_shapes: bool = True) -> Signature:
         """Learn a signature from nominal segments.
 
         Parameters
@@ -187,6 +188,9 @@ class Signature:
             (per-window GLR and CUSUM, the version-1 tests)
         surrogate_hours : hours of surrogate nominal data the accumulated test is calibrated on
         modal_isolation : identify the modes and learn modal directions (subspace feature)
+        modal_shapes : the modal directions include the mode-shape directions
+        reject_conditions : with ``conditions``, also reject the directions the condition moves the
+            reference along (a guard against extrapolating the fit; costs the power a fault has along them)
         """
         segs = [np.asarray(nominal, float)] if isinstance(nominal, np.ndarray) else [np.asarray(s, float)
                                                                                    for s in nominal]
@@ -257,7 +261,7 @@ class Signature:
             cw = [ConditionWindows(channels=len(conditions), span=cfg.span * cfg.decimate).update(c, e)
                   for c, e in zip(csegs, ends, strict=True)] if conditions else None
             variation = NominalVariation.fit(feats, conditions=cw, names=conditions, run=run, hop_s=cfg.hop_s,
-                                             subspace=nominal_variation)
+                                             subspace=nominal_variation, reject_conditions=reject_conditions)
             if conditions:
                 feats = [f - variation.offset(c) for f, c in zip(feats, cw, strict=True)]
             nv_note = variation.describe()
@@ -294,7 +298,7 @@ class Signature:
         modal, modal_note = None, ""
         if cfg.feature == "subspace" and modal_isolation:
             try:
-                modal = modal_directions(make(), dec, pools, dt=cfg.decimate / cfg.rate_hz)
+                modal = modal_directions(make(), dec, pools, dt=cfg.decimate / cfg.rate_hz, shapes=modal_shapes)
             except (DataError, np.linalg.LinAlgError) as err:
                 modal_note = f"no modal directions: {err}"
         # hypotheses of the accumulated test: each parameter direction, else the modal subspace and each mode
@@ -303,7 +307,7 @@ class Signature:
             Jh, groups = directions.J, [[j] for j in range(directions.J.shape[1])]
         elif modal is not None:
             Jh = modal.J
-            groups = [list(range(Jh.shape[1]))] + [modal.columns(i) for i in range(modal.modes)]
+            groups = modal_groups(modal)
         accumulated = test == "accumulated" and Jh is not None
         if test not in ("accumulated", "window"):
             raise ConfigError(f"test must be accumulated or window, got {test!r}", field="test")

@@ -197,6 +197,21 @@ def array(*shape: str | int | None, positive: bool = False, optional: bool = Fal
     return Rule(check, optional)
 
 
+def kinds(*, optional: bool = False) -> Rule:
+    """The kinds of a mode's modal directions: frequency, damping, then zero or more shape."""
+    def check(v, path, ctx):
+        if not isinstance(v, list) or v[:2] != ["frequency", "damping"] or any(k != "shape" for k in v[2:]):
+            raise ctx.fail(path, "must be [frequency, damping] followed by zero or more shape")
+    return Rule(check, optional)
+
+
+def boolean(*, optional: bool = False) -> Rule:
+    def check(v, path, ctx):
+        if not isinstance(v, bool):
+            raise ctx.fail(path, f"must be true or false, not {type(v).__name__}")
+    return Rule(check, optional)
+
+
 def _shown(shape, ctx) -> list:
     return [ctx.dims.get(s, s) if isinstance(s, str) else ("any" if s is None else s) for s in shape]
 
@@ -275,9 +290,10 @@ SCHEMA: dict[str, Any] = {
     },
     "directions": obj({"parameters": names(bind="q"), "J": array("d", "q"), "Jp": array(None, "q"),
                        "step": array("q")}, optional=True),
-    # version 2: modal directions, two columns (frequency, damping) per identified mode
+    # version 2: modal directions, per identified mode one column per kind (frequency, damping, then any
+    # shape directions; files without "kinds" have the first two only)
     "modal": obj({"frequency_hz": array("modes", positive=True), "damping_ratio": array("modes"),
-                  "J": array("d", None), "Jp": array(None, None)}, optional=True),
+                  "J": array("d", None), "Jp": array(None, None), "kinds": kinds(optional=True)}, optional=True),
 }
 
 #: The version-1 CUSUM test (absent when the signature has the accumulated GLR).
@@ -303,7 +319,8 @@ REFERENCES: dict[str, dict[str, Any]] = {
 
 #: Nominal variation (:mod:`svfdi_stream.detect.nuisance`), when the signature has it; with condition channels
 #: (nc of them, among the channels and not monitored) also the condition-indexed reference.
-NOMINAL_VARIATION: dict[str, Any] = {"N": array("d", None), "eigenvalues": array(None, optional=True)}
+NOMINAL_VARIATION: dict[str, Any] = {"N": array("d", None), "eigenvalues": array(None, optional=True),
+                                     "reject_conditions": boolean(optional=True)}
 CONDITIONS: dict[str, Any] = {"conditions": names(bind="nc"), "center": array("nc"),
                               "spread": array("nc", positive=True), "B": array("d", None), "phi_mean": array(None),
                               "condition_range": array("nc", 2)}
@@ -347,6 +364,8 @@ def validate(doc: Any, *, file: str | None = None) -> None:
     if kind != feature:
         raise ctx.fail("reference.kind", f"is {kind!r} but config.feature is {feature!r}")
     _apply(REFERENCES[feature], doc["reference"], "reference", ctx)
+    if doc.get("modal") is not None:
+        _modal(doc["modal"], ctx)
     tests = doc["thresholds"]["tests"]
     if "accumulated" in tests:
         _accumulated(doc, tests["accumulated"], ctx)
@@ -360,6 +379,15 @@ def validate(doc: Any, *, file: str | None = None) -> None:
         array("q", positive=True).check(tests["cusum"].get("scale"), "thresholds.tests.cusum.scale", ctx)
     else:
         _apply({"center": number(), "spread": number(positive=True)}, tests["cusum"], "thresholds.tests.cusum", ctx)
+
+
+def _modal(modal: dict, ctx: Context) -> None:
+    """One column of J and Jp per mode and kind."""
+    want = len(modal["frequency_hz"]) * len(modal.get("kinds") or ["frequency", "damping"])
+    for key in ("J", "Jp"):
+        if np.asarray(modal[key]).shape[1] != want:
+            raise ctx.fail(f"modal.{key}", f"has {np.asarray(modal[key]).shape[1]} columns, expected {want} "
+                           "(one per mode and kind)")
 
 
 def _accumulated(doc: dict, test: Any, ctx: Context) -> None:
