@@ -15,7 +15,8 @@ Per plant, signatures learned from one day (seed 11, 24 h from midnight):
 - ``condition T``: q1..q4 monitored, T as a condition channel (reference a function of T, plus any slow
   variation left);
 - ``outputs, model-free`` and ``condition T, model-free``: the same without fault directions (modal
-  directions: per identified mode its frequency, damping and shape, :mod:`svfdi_stream.detect.modal`);
+  directions: per identified mode its frequency, damping and shape, :mod:`svfdi_stream.detect.modal`; the
+  shapes are the default only with nominal variation rejected, so ``outputs, model-free`` asks for them);
 - ``condition T, model-free, no shapes``: the modal directions without the shape directions (frequency
   and damping only, the model-free set before they were added).
 
@@ -66,7 +67,7 @@ SIGNATURES = {  # name: (monitor T as a channel, condition channels, reject slow
     "outputs": (False, (), False, True, {}),
     "projection": (False, (), True, True, {}),
     "condition T": (True, ("T",), True, True, {}),
-    "outputs, model-free": (False, (), False, False, {}),
+    "outputs, model-free": (False, (), False, False, {"modal_shapes": True}),
     "condition T, model-free, no shapes": (True, ("T",), True, False, {"modal_shapes": False}),
     "condition T, model-free": (True, ("T",), True, False, {}),
 }

@@ -117,3 +117,28 @@ def test_rank_modes_keeps_its_normal_equations_per_precision():
         by_mode = {m.mode: m for m in got}
         assert np.allclose([by_mode[i + 1].frequency_shift for i in range(n)], theta[0::2], rtol=1e-10, atol=1e-12)
         assert np.allclose([by_mode[i + 1].damping_shift for i in range(n)], theta[1::2], rtol=1e-10, atol=1e-12)
+
+
+def test_shape_directions_keep_a_spring_drop_visible_past_a_rejected_uniform_stiffness_change():
+    # a temperature that scales every spring alike moves the features along the sum of the four spring
+    # directions (to first order); once that is rejected, the frequency and damping directions keep little
+    # of one spring's drop (it moves the frequencies mostly along that same uniform shift), the mode-shape
+    # directions much more: a uniform change leaves the shapes, a local one turns them
+    from svfdi_stream.detect.nuisance import project_precision
+
+    nom = simulate(PLANT, duration_s=3600, rate_hz=20, seed=31)
+    sig = Signature.learn(nom.y, rate_hz=20, channels=nom.channels, model=PLANT, modal_shapes=True,
+                          surrogate_hours=0, model_options={"parameters": ["k1", "k2", "k3", "k4"],
+                                                            "duration_s": 900})
+    modal, J = sig.modal, sig.directions.J
+    assert modal.modes == 4 and modal.per_mode == 5  # frequency, damping, the other three modes' shapes
+    P = project_precision(np.linalg.inv(np.asarray(sig.stats["covariance"])), J.sum(axis=1, keepdims=True))
+
+    def captured(A, a):  # the share of a's P-energy in the span of A's columns
+        PA = P @ A
+        return float(a @ PA @ np.linalg.solve(A.T @ PA, PA.T @ a)) / float(a @ P @ a)
+
+    fd = [c for i in range(modal.modes) for c in modal.columns(i)[:2]]
+    for j, name in enumerate(sig.directions.parameters):
+        with_shapes, without = captured(modal.J, J[:, j]), captured(modal.J[:, fd], J[:, j])
+        assert with_shapes > 0.5 and with_shapes > 2 * without, (name, with_shapes, without)

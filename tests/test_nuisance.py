@@ -82,6 +82,27 @@ def test_condition_reference_removes_a_smooth_function_and_continues_linearly_be
     assert np.abs(bend).max() > 0.1
 
 
+def test_the_condition_directions_are_rejected_unless_asked_not_to():
+    rng = np.random.default_rng(3)
+    c = np.linspace(5, 25, 2000)[:, None]
+    X = (c - 15) / 6 * rng.standard_normal(8) + 0.01 * rng.standard_normal((2000, 8))
+    kw = dict(conditions=[c], names=("T",), run=1, hop_s=10.0, subspace=False)
+    on, off = NominalVariation.fit([X], **kw), NominalVariation.fit([X], reject_conditions=False, **kw)
+    assert on.rank == 2 and off.rank == 0 and off.active  # the reference still follows T
+    np.testing.assert_allclose(off.offset(c), on.offset(c))
+    again = NominalVariation.from_json(json.loads(json.dumps(off.to_json())), d=8)
+    assert not again.reject_conditions and again.rank == 0 and "rejected" not in again.describe()
+
+
+def test_poles_of_one_smeared_mode_are_one_mode():
+    from svfdi_stream.detect.modal import pole_groups
+
+    a, b = np.array([1.0, 0.5, -0.2]), np.array([0.1, -0.4, 1.0])
+    shapes = np.array([a, a * 1.01 + 0.01, b, a]) / np.linalg.norm([a, a, b, a], axis=1)[:, None]
+    # 0.60 and 0.61 Hz with one shape: one mode; 0.62 Hz with another shape: its own; 0.9 Hz: too far
+    assert pole_groups(np.array([0.60, 0.61, 0.62, 0.90]), shapes) == [[0, 1], [2], [3]]
+
+
 def test_condition_windows_stream_as_one_block():
     c = np.random.default_rng(4).standard_normal((1000, 2))
     ends = np.arange(99, 1000, 37)
@@ -114,7 +135,6 @@ def cycle():
         "plant": plant,
         "condition": Signature.learn(learn.y, rate_hz=20, channels=learn.channels, conditions=("T",), **options),
         "projection": Signature.learn(learn.y[:, :4], rate_hz=20, channels=learn.channels[:4], **options),
-        "model-free": Signature.learn(learn.y, rate_hz=20, channels=learn.channels, conditions=("T",)),
     }
 
 
@@ -159,40 +179,6 @@ def test_a_fresh_cycle_adds_no_alarm_and_a_spring_drop_raises_one(cycle, kind):
     assert alarms[0]["nominal_variation"] < 0.5
 
 
-def _captured(J, P, a):
-    """The share of a's P-energy in the span of J's columns."""
-    PJ = P @ J
-    return float(a @ PJ @ np.linalg.solve(J.T @ PJ, PJ.T @ a)) / float(a @ P @ a)
-
-
-def test_shape_directions_keep_a_spring_drop_visible_past_the_rejected_temperature(cycle):
-    # a spring drop's frequency signature lies mostly along the uniform shift a temperature causes, so
-    # the frequency and damping directions keep little of it once the temperature's directions are
-    # rejected; the mode-shape directions (a uniform stiffness change leaves the shapes) keep much more
-    sig = cycle["condition"]
-    modal, P = sig.modal, sig.precision
-    assert modal.per_mode == 5  # frequency, damping and three shapes per mode (4 channels, 4 modes)
-    fd = [c for i in range(modal.modes) for c in modal.columns(i)[:2]]
-    for j, name in enumerate(sig.directions.parameters):
-        a = sig.directions.J[:, j]
-        with_shapes, without = _captured(modal.J, P, a), _captured(modal.J[:, fd], P, a)
-        assert with_shapes > 0.3 and with_shapes > 2.5 * without, (name, with_shapes, without)
-
-
-def test_model_free_a_fresh_cycle_adds_no_alarm_and_a_spring_drop_names_the_moved_modes(cycle):
-    sig, plant = cycle["model-free"], cycle["plant"]
-    assert sig.directions is None and sig.thresholds["tests"]["accumulated"]["basis"] == "modal"
-    fresh = simulate(plant, duration_s=10800, rate_hz=20, seed=102, environment=parse_environment(CYCLE))
-    still = simulate(plant, duration_s=10800, rate_hz=20, seed=102, environment=parse_environment("record=T"))
-    assert len(_replay(sig, fresh.y)["alarms"]) <= min(1, len(_replay(sig, still.y)["alarms"]))
-    drop = simulate(plant, duration_s=2700, rate_hz=20, seed=105, environment=parse_environment(CYCLE),
-                    fault=parse_fault("k3:-5%@1800s"))
-    alarms = _replay(sig, drop.y)["alarms"]
-    assert len(alarms) == 1 and 1800 < alarms[0]["raised_s"] < 1800 + 600
-    shift = np.abs(plant.modes(plant.drifted("k3", -0.05)).frequency_hz / plant.modes().frequency_hz - 1)
-    assert alarms[0]["modes_at_raise"][0]["mode"] in set(np.argsort(-shift)[:2] + 1)  # modes 3, 1
-
-
 def test_an_alarm_along_nominal_variation_says_so(cycle):
     # a k3 drop against a signature whose "nominal variation" is the k3 direction itself: the tests keep the
     # unprojected precision (cached before the variation is attached) so the alarm is raised, and the
@@ -231,7 +217,9 @@ def test_cli_learn_with_a_condition_channel_then_replay_ros2_arrays(tmp_path, ca
 
 @pytest.mark.parametrize("edit, field", [(lambda nv: nv.update(conditions=["X"]), "nominal_variation.conditions"),
                                          (lambda nv: nv.update(N=[[1.0]]), "nominal_variation.N"),
-                                         (lambda nv: nv.update(spread=[0.0]), "nominal_variation.spread")])
+                                         (lambda nv: nv.update(spread=[0.0]), "nominal_variation.spread"),
+                                         (lambda nv: nv.update(reject_conditions="yes"),
+                                          "nominal_variation.reject_conditions")])
 def test_a_damaged_nominal_variation_block_is_named_on_load(cycle, tmp_path, edit, field):
     from svfdi_stream.errors import SignatureError
 

@@ -135,6 +135,10 @@ CASES = [
     ("modal frequency not positive", "modal", [(("modal", "frequency_hz", 0), -0.3)],
      ["modal.frequency_hz", "positive"]),
     ("modal directions of the wrong width", "modal", "short modal J", ["modal.J", "shape"]),
+    ("modal kinds out of order", "modal", [(("modal", "kinds"), ["damping", "frequency"])],
+     ["modal.kinds", "frequency, damping"]),
+    ("modal kinds without their columns", "modal", [(("modal", "kinds"), ["frequency", "damping", "shape"])],
+     ["modal.J", "columns, expected"]),
 ]
 
 

@@ -164,7 +164,7 @@ class Signature:
               sources: Sequence[dict] = (), command: str = "", conditions: Sequence[str] = (),
               nominal_variation: bool = True, test: str = "accumulated",
               surrogate_hours: float = DEFAULT_SURROGATE_HOURS, modal_isolation: bool = True,
-              reject_conditions: bool = True, modal_shapes: bool = True) -> Signature:
+              reject_conditions: bool = True, modal_shapes: bool | None = None) -> Signature:
         """Learn a signature from nominal segments.
 
         Parameters
@@ -188,7 +188,11 @@ class Signature:
             (per-window GLR and CUSUM, the version-1 tests)
         surrogate_hours : hours of surrogate nominal data the accumulated test is calibrated on
         modal_isolation : identify the modes and learn modal directions (subspace feature)
-        modal_shapes : the modal directions include the mode-shape directions
+        modal_shapes : the modal directions include the mode-shape directions; default: when nominal variation
+            is rejected (its directions take most of the frequency directions' power, see
+            :mod:`svfdi_stream.detect.modal`; without rejection the shapes' extra hypotheses raise the
+            threshold more than they add: chain4, 1 h, 100 Hz: 58 instead of 23, a 1 % shift of mode 4 then
+            found in more than 668 s instead of 417 s)
         reject_conditions : with ``conditions``, also reject the directions the condition moves the
             reference along (a guard against extrapolating the fit; costs the power a fault has along them)
         """
@@ -298,7 +302,8 @@ class Signature:
         modal, modal_note = None, ""
         if cfg.feature == "subspace" and modal_isolation:
             try:
-                modal = modal_directions(make(), dec, pools, dt=cfg.decimate / cfg.rate_hz, shapes=modal_shapes)
+                modal = modal_directions(make(), dec, pools, dt=cfg.decimate / cfg.rate_hz,
+                                         shapes=variation is not None if modal_shapes is None else modal_shapes)
             except (DataError, np.linalg.LinAlgError) as err:
                 modal_note = f"no modal directions: {err}"
         # hypotheses of the accumulated test: each parameter direction, else the modal subspace and each mode
