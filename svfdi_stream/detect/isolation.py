@@ -128,17 +128,27 @@ def _with_values(plant, values: dict[str, float]):
     return replace(plant, nominal=dict(values))
 
 
+def _projections(directions: Directions, precision: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """P Jp and the information Jpᵀ P Jp per direction: fixed per signature, kept for the precision they were
+    made with (a raised alarm re-ranks on every window)."""
+    cached = getattr(directions, "_proj", None)
+    if cached is None or cached[0] is not precision:
+        PJ = precision @ directions.Jp
+        cached = (precision, PJ, np.einsum("dq,dq->q", directions.Jp, PJ))
+        directions._proj = cached
+    return cached[1], cached[2]
+
+
 def rank_parameters(directions: Directions, precision: np.ndarray, deviation: np.ndarray) -> tuple[Hypothesis, ...]:
     """Hypotheses best first for a pooled ``deviation`` (dp,), in the pooled feature space."""
-    Jp = directions.Jp
-    PJ = precision @ Jp
-    info = np.einsum("dq,dq->q", Jp, PJ)
+    PJ, info = _projections(directions, precision)
     a = deviation @ PJ
     total = float(deviation @ precision @ deviation)
     score = a * a / (info * max(total, 1e-300))
     drift = a / info
     order = np.argsort(-score, kind="stable")
-    return tuple(Hypothesis(directions.parameters[j], float(score[j]), float(drift[j])) for j in order)
+    names = directions.parameters
+    return tuple(Hypothesis(names[j], float(score[j]), float(drift[j])) for j in order)
 
 
 def isolability(directions: Directions, precision: np.ndarray) -> dict:

@@ -153,31 +153,32 @@ def modal_directions(feature, decimated: list[np.ndarray], pools: np.ndarray, *,
     return ModalDirections(f, zeta, np.array(Jcols).T, np.array(Jpcols).T, src)
 
 
-def _normal_equations(modal: ModalDirections, precision: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """P Jp and the (regularised) Jpᵀ P Jp of the joint fit: fixed per signature, so kept for the precision
-    they were made with (a raised alarm re-ranks the modes on every window; these were most of its cost)."""
+def _normal_equations(modal: ModalDirections, precision: np.ndarray):
+    """What the joint fit needs that is fixed per signature, kept for the precision it was made with (a
+    raised alarm re-ranks the modes on every window): the fit's operator (Jpᵀ P Jp + εI)⁻¹ Jpᵀ P, the
+    per-mode diagonal blocks of Jpᵀ P Jp and the column indices of each mode."""
     cached = getattr(modal, "_normal", None)
     if cached is None or cached[0] is not precision:
         Jp = modal.Jp
         PJ = precision @ Jp
         G = Jp.T @ PJ
         G = G + 1e-9 * np.trace(G) / G.shape[0] * np.eye(G.shape[0])
-        cached = (precision, PJ, G)
+        cols = np.array([modal.columns(i) for i in range(modal.modes)], np.int64)  # (modes, k)
+        blocks = G[cols[:, :, None], cols[:, None, :]]  # (modes, k, k)
+        cached = (precision, np.linalg.solve(G, PJ.T), blocks, cols)
         modal._normal = cached
-    return cached[1], cached[2]
+    return cached[1:]
 
 
 def rank_modes(modal: ModalDirections, precision: np.ndarray, deviation: np.ndarray,
                covered: float = 1.0) -> tuple[ModeShift, ...]:
     """Per mode the frequency / damping shift of the joint fit and its share of the deviation, best first."""
-    PJ, G = _normal_equations(modal, precision)
-    theta = np.linalg.solve(G, PJ.T @ deviation)
+    fit, blocks, cols = _normal_equations(modal, precision)
+    theta = fit @ deviation
     total = max(float(deviation @ precision @ deviation), 1e-300)
-    out = []
-    for i in range(modal.modes):
-        c = modal.columns(i)
-        th = theta[c]
-        share = float(np.clip(th @ G[np.ix_(c, c)] @ th / total, 0.0, 1.0))
-        out.append(ModeShift(i + 1, float(modal.frequency_hz[i]), float(th[0] / covered), float(th[1] / covered),
-                             share))
-    return tuple(sorted(out, key=lambda m: -m.score))
+    th = theta[cols]  # (modes, k)
+    share = np.clip(np.einsum("mi,mij,mj->m", th, blocks, th) / total, 0.0, 1.0)
+    order = np.argsort(-share, kind="stable")
+    f = modal.frequency_hz
+    return tuple(ModeShift(int(i) + 1, float(f[i]), float(th[i, 0] / covered), float(th[i, 1] / covered),
+                           float(share[i])) for i in order)

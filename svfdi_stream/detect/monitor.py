@@ -351,9 +351,11 @@ class Monitor:
         if onset_ns is None:
             first = last
         else:
-            full = np.nonzero(times - self._window_ns >= onset_ns)[0]
-            after = np.nonzero(times > onset_ns)[0]
-            first = int(full[0]) if len(full) else (int(after[0]) if len(after) else last)
+            # window end times increase: the first window that starts at or after the onset, else the
+            # first that ends after it, else the last
+            full = int(np.searchsorted(times, onset_ns + self._window_ns, side="left"))
+            after = int(np.searchsorted(times, onset_ns, side="right"))
+            first = full if full <= last else (after if after <= last else last)
         count = last - first + 1
         cum = self._cum_hist.view()
         total = cum[last] - (cum[first - 1] if first > 0 else 0.0)
@@ -390,11 +392,12 @@ class Monitor:
             frac = np.clip((times[first:] - onset_ns) / max(self._window_ns, 1), 0.0, 1.0)
             covered = float(max(frac.mean(), 0.25))
         P = self.signature.precision
-        modes = () if self._modal is None else rank_modes(self._modal, P, pooled, covered)
+        # the scores are scale-free and the drifts linear in the deviation: rank the deviation per unit cover
+        pooled = pooled / covered
+        modes = () if self._modal is None else rank_modes(self._modal, P, pooled)
         out: tuple[Hypothesis, ...] = ()
         if self._dirs is not None:
-            hyps = rank_parameters(self._dirs, P, pooled)
-            out = tuple(Hypothesis(h.parameter, h.score, h.drift / covered) for h in hyps)
+            out = rank_parameters(self._dirs, P, pooled)
         if self._last_share is not None and self._last_share > 0.5:
             out = (Hypothesis(NOMINAL, self._last_share, 0.0), *out)
         return out, modes
