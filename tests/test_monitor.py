@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from svfdi_stream.detect.monitor import Monitor
 from svfdi_stream.models.plants import get_plant
@@ -135,22 +133,36 @@ def test_per_test_ratios_make_up_the_statistic(signature, k2_run):
     assert mon.last_ratios == {}
 
 
-@settings(max_examples=30, deadline=None)
-@given(cap=st.integers(min_value=1, max_value=7), n=st.integers(min_value=0, max_value=30))
-def test_monitor_history_behaves_like_a_bounded_deque(cap, n):
-    """The monitor's per-window history (mirrored array) holds what a deque(maxlen) would, oldest first."""
-    from collections import deque
+@pytest.mark.parametrize("cap", [1, 2, 6])
+def test_pool_since_an_onset_is_the_mean_of_those_windows_also_past_the_history(signature, k2_run, monkeypatch,
+                                                                                 cap):
+    """The isolation pools the windows since the onset from differences of cumulative sums in a ring of the
+    last HISTORY_WINDOWS windows: the mean of exactly the windows the rule picks, also once the ring has
+    dropped older ones (it keeps the sum before the oldest window too)."""
+    import svfdi_stream.detect.monitor as monitor_mod
 
-    from svfdi_stream.detect.monitor import _Trail
-
-    trail, ref = _Trail(cap), deque(maxlen=cap)
-    for k in range(n):
-        row = np.array([k, -k], float)
-        trail.append(row)
-        ref.append(row)
-        assert len(trail) == len(ref)
-        np.testing.assert_array_equal(trail.view(), np.array(ref).reshape(len(ref), 2))
-    ints = _Trail(cap, np.int64)
-    for k in range(n):
-        ints.append(k)
-    assert ints.view().tolist() == list(range(n))[-cap:]
+    monkeypatch.setattr(monitor_mod, "HISTORY_WINDOWS", cap)
+    mon = Monitor(signature)
+    W = mon._window_ns
+    seen_t, seen_pool = [], []
+    n = int(k2_run.rate_hz * 40)
+    for a in range(0, 20 * n, n):  # 800 s of data (the run again after its end), 40 s per block
+        b = a % len(k2_run.y)
+        up = mon.update(k2_run.y[b:b + n], k2_run.t_ns[b:b + n] + (a - b) * 10_000_000)
+        seen_t += up.windows.t_ns.tolist()
+        seen_pool += list(mon._feature.pool)
+        kept_t, kept_pool = seen_t[-cap:], np.array(seen_pool[-cap:])
+        if not kept_t:
+            continue
+        last = len(kept_t) - 1
+        for onset in (None, seen_t[0] - 1, kept_t[last // 2] - W // 3, kept_t[-1] + 5):
+            mean, times, first, got_last, count = mon._pool_since(onset)
+            assert times.tolist() == kept_t and got_last == last
+            if onset is None:
+                want = last
+            else:
+                starts = [i for i, t in enumerate(kept_t) if t - W >= onset]
+                ends = [i for i, t in enumerate(kept_t) if t > onset]
+                want = starts[0] if starts else (ends[0] if ends else last)
+            assert first == want and count == last - first + 1
+            np.testing.assert_allclose(mean, kept_pool[first:last + 1].mean(axis=0), rtol=1e-9, atol=1e-12)

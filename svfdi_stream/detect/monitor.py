@@ -37,6 +37,7 @@ from svfdi_stream.detect.comparator import AlarmState, Cusum, DirectionalCusum, 
 from svfdi_stream.detect.isolation import rank_parameters
 from svfdi_stream.detect.modal import rank_modes
 from svfdi_stream.detect.nuisance import ConditionWindows
+from svfdi_stream.engine.ring import RingBuffer
 from svfdi_stream.errors import DataError
 from svfdi_stream.results import AlarmEvent, Hypothesis, ModeShift, WindowBatch
 
@@ -71,34 +72,6 @@ class _Alarm:
     modes: tuple[ModeShift, ...] = ()
 
 
-class _Trail:
-    """The last ``capacity`` rows appended, oldest first (a bounded deque of equal-shaped rows), in
-    mirrored storage: slot s is written at s and s + capacity, so ``view()`` is one contiguous slice."""
-
-    def __init__(self, capacity: int, dtype: type = float) -> None:
-        self.capacity, self.dtype = capacity, dtype
-        self._buf: np.ndarray | None = None
-        self._pos = 0  # slot of the next row
-        self._n = 0
-
-    def append(self, row: np.ndarray | int) -> None:
-        if self._buf is None:
-            self._buf = np.empty((2 * self.capacity, *np.shape(row)), self.dtype)
-        self._buf[self._pos] = row
-        self._buf[self._pos + self.capacity] = row
-        self._pos = (self._pos + 1) % self.capacity
-        self._n = min(self._n + 1, self.capacity)
-
-    def __len__(self) -> int:
-        return self._n
-
-    def view(self) -> np.ndarray:
-        if self._buf is None:
-            return np.empty(0, self.dtype)
-        start = (self._pos - self._n) % self.capacity
-        return self._buf[start:start + self._n]
-
-
 class Monitor:
     """Watch a stream against a signature.
 
@@ -124,8 +97,6 @@ class Monitor:
         if signature.conditions:
             self._condwin = ConditionWindows(channels=len(signature.conditions),
                                              span=signature.config.span * signature.config.decimate)
-        self._off_hist = _Trail(HISTORY_WINDOWS)  # cumulative condition corrections
-        self._off_cum = None
         self._P_raw: np.ndarray | None = None  # Σ⁻¹ without the nuisance projection, for the explained share
         mean = np.asarray(signature.stats["mean"], float)
         P = signature.precision
@@ -161,10 +132,13 @@ class Monitor:
         self._nan_windows = 0
         self._last_share: float | None = None
         self._samples_since_reset = 0
-        # per good window, in order (the last HISTORY_WINDOWS): its end time, the cumulative pool vector
-        self._t_hist = _Trail(HISTORY_WINDOWS, np.int64)
-        self._cum_hist = _Trail(HISTORY_WINDOWS)
-        self._cum = None
+        # per good window, in order (the last HISTORY_WINDOWS), stamped with its end time: the cumulative sum
+        # of its pool vector and, with condition channels, of its condition correction (one row, so that
+        # the pool since an onset is a difference of two rows)
+        self._hist: RingBuffer | None = None
+        self._history = HISTORY_WINDOWS  # and one row more: the sum before the oldest window kept
+        self._cum: np.ndarray | None = None
+        self._pool_dim = 0
         self._reset_t: int | None = None
         self._alarms: list[_Alarm] = []
         self._open: _Alarm | None = None
@@ -285,8 +259,13 @@ class Monitor:
                     scores[i] = scores[i - 1] if i else np.nan
                 continue
             t = int(t_end[i])
-            self._t_hist.append(t)
-            hist = self._t_hist.view()
+            row = pools[i] if offsets is None else np.concatenate([pools[i], offsets[i]])
+            self._cum = row.copy() if self._cum is None else self._cum + row
+            if self._hist is None:
+                self._hist = RingBuffer(channels=row.size, capacity=self._history + 1)
+                self._pool_dim = pools.shape[1]
+            self._hist.push(self._cum[None], t_end[i:i + 1])
+            hist = self._hist.times(min(self._hist.total, self._history))
             if self._acc is not None:
                 c = float(acc[i])
                 # onset: the end of the last window before the winning accumulation length
@@ -308,11 +287,6 @@ class Monitor:
                 per_test["cusum"][i] = c / self._h_cusum
                 ratio[i] = max(ratio[i], c / self._h_cusum)
                 sustained = c >= self._h_cusum
-            self._cum = pools[i].copy() if self._cum is None else self._cum + pools[i]
-            if offsets is not None:
-                self._off_cum = offsets[i].copy() if self._off_cum is None else self._off_cum + offsets[i]
-                self._off_hist.append(self._off_cum)
-            self._cum_hist.append(self._cum)
             kind = self._state.step(float(ratio[i]), sustained=sustained)
             if kind == "raised":
                 onset = self._reset_t if self._reset_t is not None and self._reset_t < t else None
@@ -345,8 +319,10 @@ class Monitor:
         return MonitorUpdate(batch, events)
 
     def _pool_since(self, onset_ns: int | None) -> tuple[np.ndarray, np.ndarray, int, int, int]:
-        """Mean pool vector of the windows since the onset; window end times, first and last index, count."""
-        times = self._t_hist.view()
+        """Mean history row (pool vector, then the condition correction) of the windows since the onset;
+        window end times, first and last index, count."""
+        off = int(self._hist.total > self._history)  # row 0 then only holds the sum before the kept windows
+        times = self._hist.times()[off:]
         last = len(times) - 1
         if onset_ns is None:
             first = last
@@ -357,29 +333,29 @@ class Monitor:
             after = int(np.searchsorted(times, onset_ns, side="right"))
             first = full if full <= last else (after if after <= last else last)
         count = last - first + 1
-        cum = self._cum_hist.view()
-        total = cum[last] - (cum[first - 1] if first > 0 else 0.0)
+        cum = self._hist.view()
+        total = cum[last + off] - cum[first + off - 1] if first + off > 0 else cum[last].copy()
         return total / count, times, first, last, count
 
     def _moved_channels(self, onset_ns: int | None) -> list[dict[str, Any]]:
         """Features that rank sensors (process plants): the channels that moved most since the onset."""
         rank = getattr(self._feature, "rank_channels", None)
-        if rank is None or not self._cum_hist:
+        if rank is None or self._hist is None:
             return []
-        return rank(self._pool_since(onset_ns)[0], self.signature.monitored)
+        return rank(self._pool_since(onset_ns)[0][:self._pool_dim], self.signature.monitored)
 
     def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[tuple[Hypothesis, ...], tuple[ModeShift, ...]]:
         """Rank parameters and modes on the pool vectors of the windows since the onset."""
         self._last_share = None
-        if not self._cum_hist or (self._dirs is None and self._variation is None and self._modal is None):
+        if self._hist is None or (self._dirs is None and self._variation is None and self._modal is None):
             return (), ()
-        pool, times, first, last, count = self._pool_since(onset_ns)
-        pooled = self._feature.from_pooled(pool) - self._pooled0
+        row, times, first, last, count = self._pool_since(onset_ns)
+        dp = self._pool_dim
+        pooled = self._feature.from_pooled(row[:dp]) - self._pooled0
         if self._variation is not None:
             effect = None
-            if self._off_hist:
-                off = self._off_hist.view()
-                effect = (off[last] - (off[first - 1] if first > 0 else 0.0)) / count
+            if row.size > dp:  # the mean condition correction of the same windows
+                effect = row[dp:]
                 pooled = pooled - effect
             if self._P_raw is None:
                 self._P_raw = np.linalg.inv(np.asarray(self.signature.stats["covariance"], float))
