@@ -352,7 +352,7 @@ def test_dense_gram_eigenvalues_and_their_bound(n):
     k = min(n, 6)
     for G in cases:
         W = np.empty((n, n))
-        wv = np.empty(5 * n + 3 * k)
+        wv = np.empty(_dense.WV_PER_N * n + _dense.WV_PER_K * k)
         cnt = np.empty(k, dtype=np.int64)
         got = np.empty(k)
         fro = float(np.sqrt(np.sum(G * G)))

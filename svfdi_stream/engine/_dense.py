@@ -4,13 +4,15 @@ When the tracked subspace cannot be certified (σ_r inside a cluster of noise si
 than modes, a dead channel), the engine solves the n × n eigenproblem of the Gram it already maintains
 instead of the SVD of the n × K Hankel H: Householder tridiagonalisation T = Pᵀ G P (about 4/3 n³ flops,
 written out here so that no LAPACK call, work-space query or allocation is made per window), then
-bisection with Sturm counts for the m largest eigenvalues of T only (about 55 n m flops).
+Sturm-count brackets for the m largest eigenvalues of T only, shrunk by bisection until each holds one
+eigenvalue and then by Newton's method on det(T - x I) (about 15 counts per value instead of the 55 of
+plain bisection: at n = 30 this stage went from 19 µs to 7 µs, two thirds of the dense window before).
 
 Error bound (values only). Householder tridiagonalisation is backward stable: T = Pᵀ (G + E) P with P
 orthogonal and ‖E‖₂ ≤ ‖E‖_F ≤ c n u ‖G‖_F (u the unit round-off, c a small constant; Wilkinson, Higham
 §19.3), and a Sturm count in floating point is the exact count of a matrix T + F with |F| ≤ 2.5 u |T|
-entrywise (Kahan; Demmel §5.3.4), so bisection to an interval of width w gives every eigenvalue of T + F
-to w. Weyl's theorem then puts each computed λ̂_i within
+entrywise (Kahan; Demmel §5.3.4), so a bracket of width w whose two ends were counted gives an eigenvalue
+of T + F to w, whichever way its points were chosen (bisection or Newton steps). Weyl's theorem then puts each computed λ̂_i within
 
     δ = c n u ‖G‖_F + 5 u ‖T‖ + w   (+ e_G, the round-off of G against the exact H Hᵀ)
 
@@ -34,6 +36,7 @@ from svfdi_stream.config import JIT
 
 EPS = 2.220446049250313e-16
 DENSE_C = 2.0  # c in the backward-error bound c n u ‖G‖_F of the tridiagonalisation
+WV_PER_N, WV_PER_K = 5, 9  # the work vector of ``gram_top``: 5 n + 9 k floats
 
 
 @njit(**JIT)
@@ -100,12 +103,18 @@ def tridiagonalize(G, W, d, e, v, w):
 
 
 @njit(**JIT)
-def top_eigenvalues(d, e, e2, k, lam, a, b, q, cnt):
+def top_eigenvalues(d, e, e2, k, lam, ws, cnt):
     """The k largest eigenvalues of the tridiagonal (d, e), largest first, into lam; returns the width w.
 
-    Bisection with Sturm counts (cnt(x) = number of eigenvalues below x, from the signs of the pivots of
-    T - x I) on Gershgorin's interval, down to a width of 4 u max|Gershgorin bound|; the k bisections run
-    side by side (a, b, q, cnt are work vectors of length k), so the pivots' divisions pipeline.
+    Each eigenvalue is bracketed by Sturm counts (cnt(x) = number of eigenvalues below x, from the signs of
+    the pivots q_i of T - x I), starting from Gershgorin's interval, until the bracket is at most
+    w = 4 u max|Gershgorin bound| wide. The points are chosen by bisection until the bracket holds this one
+    eigenvalue only, then by Newton's method on det(T - x I) = Π q_i (its log-derivative Σ q_i'/q_i comes out
+    of the same pass), with a last step of w/2 past the Newton limit to close the bracket from the other
+    side; a point outside the bracket, or a step not below half the last one, falls back to bisection.
+    Whatever chooses the points, the result is a bracket of width <= w certified by the counts, which is all
+    the error bound uses (see ``dense_bound``); Newton only needs far fewer counts (about 15 instead of 55).
+    The k lanes run side by side so that the pivots' divisions pipeline. ``ws`` is work space (9 k floats).
     """
     n = d.shape[0]
     lo = np.inf
@@ -125,24 +134,42 @@ def top_eigenvalues(d, e, e2, k, lam, a, b, q, cnt):
     tiny = EPS * scale + 1e-300
     lo -= width
     hi += width  # strictly above every eigenvalue
+    a = ws[0:k]
+    b = ws[k : 2 * k]
+    q = ws[2 * k : 3 * k]
+    g = ws[3 * k : 4 * k]  # Σ q_i'/q_i = d/dx log|det(T - x I)|
+    rr = ws[4 * k : 5 * k]  # q_i'/q_i of the last pivot
+    nxt = ws[5 * k : 6 * k]  # the next point of each lane
+    ca = ws[6 * k : 7 * k]  # cnt(a), cnt(b): the bracket holds cb - ca eigenvalues
+    cb = ws[7 * k : 8 * k]
+    wref = ws[8 * k : 9 * k]  # the last Newton step (inf: none)
     for j in range(k):
         a[j] = lo  # invariant: cnt(a_j) <= n - 1 - j < cnt(b_j)
         b[j] = hi
-    for _it in range(200):
-        if b[0] - a[0] <= width:
-            done = True
-            for j in range(k):
-                if b[j] - a[j] > width:
-                    done = False
-                    break
-            if done:
-                break
+        ca[j] = 0.0
+        cb[j] = n
+        nxt[j] = 0.5 * (lo + hi)
+        wref[j] = np.inf
+    for it in range(400):
+        done = True
         for j in range(k):
-            x = 0.5 * (a[j] + b[j])
+            if b[j] - a[j] > width:
+                done = False
+                break
+        if done:
+            break
+        for j in range(k):
+            x = nxt[j]
+            if not a[j] < x < b[j]:
+                x = 0.5 * (a[j] + b[j])
             lam[j] = x
             v = d[0] - x
+            if v == 0.0:
+                v = tiny
             q[j] = v
             cnt[j] = 1 if v < 0.0 else 0
+            rr[j] = -1.0 / v
+            g[j] = rr[j]
         for i in range(1, n):
             di = d[i]
             ei = e2[i - 1]
@@ -150,15 +177,37 @@ def top_eigenvalues(d, e, e2, k, lam, a, b, q, cnt):
                 v = q[j]
                 if v == 0.0:
                     v = tiny
-                v = di - lam[j] - ei / v
+                t = ei / v
+                v = di - lam[j] - t
                 q[j] = v
                 if v < 0.0:
                     cnt[j] += 1
+                if v == 0.0:
+                    v = tiny
+                r = (t * rr[j] - 1.0) / v  # q_i' = -1 + (e²/q_{i-1}) q_{i-1}'/q_{i-1}
+                rr[j] = r
+                g[j] += r
         for j in range(k):
-            if cnt[j] <= n - 1 - j:
-                a[j] = lam[j]
+            x = lam[j]
+            below = cnt[j] <= n - 1 - j  # the eigenvalue is at or above x
+            if below:
+                a[j] = x
+                ca[j] = cnt[j]
             else:
-                b[j] = lam[j]
+                b[j] = x
+                cb[j] = cnt[j]
+            prop = 0.5 * (a[j] + b[j])
+            if cb[j] - ca[j] == 1.0:  # isolated: Newton's step from x, if it shrinks (else bisection)
+                step = -1.0 / g[j]
+                if abs(step) < 0.25 * width:  # converged to round-off: close the other side of the bracket
+                    step = 0.5 * width if below else -0.5 * width
+                xn = x + step
+                if a[j] < xn < b[j] and abs(step) <= 0.5 * wref[j]:
+                    prop = xn
+                    wref[j] = abs(step)
+                else:
+                    wref[j] = np.inf
+            nxt[j] = prop
     for j in range(k):
         lam[j] = 0.5 * (a[j] + b[j])
     return width
@@ -182,7 +231,7 @@ def sigma_error(lam_hat, delta):
 def gram_top(G, k, fro_g, W, wv, cnt, lam):
     """λ̂_1..λ̂_k of G (largest first) into lam; returns δ (without e_G) for ‖G‖_F = fro_g.
 
-    W (n × n) and wv (5 n + 3 k floats), cnt (k ints) are work space.
+    W (n × n) and wv (``WV_PER_N`` n + ``WV_PER_K`` k floats), cnt (k ints) are work space.
     """
     n = G.shape[0]
     d = wv[0:n]
@@ -200,7 +249,7 @@ def gram_top(G, k, fro_g, W, wv, cnt, lam):
         if i < n - 1:
             r += abs(e[i])
         tn = max(tn, r)
-    width = top_eigenvalues(d, e, e2, k, lam, wv[o : o + k], wv[o + k : o + 2 * k], wv[o + 2 * k : o + 3 * k], cnt)
+    width = top_eigenvalues(d, e, e2, k, lam, wv[o : o + 9 * k], cnt)
     return dense_bound(n, fro_g, tn, width)
 
 

@@ -42,7 +42,7 @@ import numpy as np
 from numba import njit
 
 from svfdi_stream.config import JIT
-from svfdi_stream.engine._dense import gram_top, gram_top_vectors, sigma_error
+from svfdi_stream.engine._dense import WV_PER_K, WV_PER_N, gram_top, gram_top_vectors, sigma_error
 from svfdi_stream.engine._small import orth_cols
 
 EPS = 2.220446049250313e-16
@@ -504,14 +504,18 @@ def update_kernel(
     n = p * L
     m = Q.shape[1]
     flat = ring.reshape(-1)
-    alpha = np.empty(m)
-    beta = np.empty(m)
+    # Qᵀa, Qᵀb of the newest sample; ``ab_t`` is the sample they belong to (-1: none in this call). They are
+    # only computed where Z, A, S are slid; the first sketch of a window reads them only when they are
+    # this sample's (they were once read uninitialised after a rebuild, and garbage there made the QR fail)
+    alpha = np.zeros(m)
+    beta = np.zeros(m)
+    ab_t = -1
     za = np.empty(m)
     zb = np.empty(m)
     sig = np.empty(r)
     va = np.empty(n)
     vb = np.empty(n)
-    wv = np.empty(5 * n + 3 * m)  # work space of the dense eigen-solve
+    wv = np.empty(WV_PER_N * n + WV_PER_K * m)  # work space of the dense eigen-solve
     cnt = np.empty(m, dtype=np.int64)
     lam = np.empty(m)
     # large hops: sliding Z, A, S costs ~4 n m flops per sample, more than one BLAS product G Q per window
@@ -642,6 +646,7 @@ def update_kernel(
                             - ab * (alpha[i] * beta[j] + beta[i] * alpha[j])
                         )
                 fst[F_MASS_Z] += aa + bb
+                ab_t = t
         if not is_end:
             continue
         # ---- a window ends here: certified Ritz values, improved or replaced when the bound fails ----
@@ -687,10 +692,14 @@ def update_kernel(
                 have_g = True
                 sketch = 2 * hop < m
                 if sketch:
-                    for i in range(m):  # Ω = [Qᵀa, Qᵀb of the last sample, fixed well-spread columns]
-                        Om[i, 0] = alpha[i]
-                        Om[i, 1] = beta[i]
-                        for c in range(2, Om.shape[1]):  # (hop > 1: the other samples' directions)
+                    # Ω = [Qᵀa, Qᵀb of this sample, fixed well-spread columns] (hop > 1: the other samples'
+                    # directions; all fixed when this sample did not slide Z, e.g. right after a rebuild)
+                    c0 = 2 if ab_t == t else 0
+                    for i in range(m):
+                        if c0 == 2:
+                            Om[i, 0] = alpha[i]
+                            Om[i, 1] = beta[i]
+                        for c in range(c0, Om.shape[1]):
                             Om[i, c] = np.cos(0.7548776662466927 * (i + 1) * (c + 1) + 0.5698402909980532 * c)
                 if _expand_step(G, Q, Z, A, S, theta, V, False, Om, sketch):
                     ist[I_ITERS] += 1
