@@ -295,6 +295,8 @@ def replay_file(
             sink = extra(monitor, recording) if callable(extra) and not hasattr(extra, "on_windows") else extra
             if sink is not None:
                 sinks.append(sink)
+        if not sinks:  # nothing records windows: their data-Hankel σ would be computed for nobody
+            monitor.skip_hankel_sigma()
         if show_progress and sys.stderr.isatty():
             from tqdm import tqdm
 

@@ -107,6 +107,22 @@ def test_output_recording_agrees_with_the_json(k2_summary):
     assert "signature_sha256" in json.dumps(meta) or any("sha" in k for k in meta)
 
 
+def test_a_replay_without_window_outputs_skips_the_hankel_sigma_and_says_the_same(k2_summary, monkeypatch,
+                                                                                   capsys):
+    """No output records windows (no -o, Rerun or Foxglove): the data-Hankel σ of every window is not
+    computed, and the summary is that of the replay with an output MCAP, whose windows carry it."""
+    from svfdi_stream.detect.monitor import Monitor
+
+    skipped = []
+    real = Monitor.skip_hankel_sigma
+    monkeypatch.setattr(Monitor, "skip_hankel_sigma", lambda self: (skipped.append(self), real(self))[1])
+    rc, summary, _ = replay_json(capsys, K2, "--signature", SIG)
+    assert rc == 0 and len(skipped) == 1 and skipped[0].hankel_rank == 0
+    assert summary == k2_summary[0]
+    hs = read_output(k2_summary[1]).windows.hankel_sigma
+    assert hs.shape == (summary["windows"], summary["config"]["rank"]) and np.isfinite(hs).all()
+
+
 def test_nominal_recording_raises_no_alarm(capsys):
     rc, summary, _ = replay_json(capsys, NOMINAL, "--signature", SIG)
     assert rc == 0

@@ -192,6 +192,8 @@ def _run(args: argparse.Namespace) -> int:
         try:
             try:
                 sinks = _make_sinks(args, signature, monitor, recording)
+                if not sinks:  # only the printed events and summary: no window records its data-Hankel σ
+                    monitor.skip_hankel_sigma()
                 rp.run_monitor(_tracked(recording.blocks(), last), monitor, sinks, state, on_event=printer)
             except LiveSourceError as err:
                 if err.warning:

@@ -38,7 +38,7 @@ from svfdi_stream.detect.isolation import rank_parameters
 from svfdi_stream.detect.modal import rank_modes
 from svfdi_stream.detect.nuisance import ConditionWindows
 from svfdi_stream.engine.ring import RingBuffer
-from svfdi_stream.errors import DataError
+from svfdi_stream.errors import DataError, SvfdiError
 from svfdi_stream.results import AlarmEvent, Hypothesis, ModeShift, WindowBatch
 
 __all__ = ["Monitor", "MonitorUpdate"]
@@ -182,6 +182,14 @@ class Monitor:
         return self._nan_windows
 
     # ------------------------------------------------------------------ streaming
+    def skip_hankel_sigma(self) -> None:
+        """Before the first window: windows carry no data-Hankel σ (``hankel_rank`` 0). ``replay`` and
+        ``monitor`` call it when no output records windows (an MCAP output, Rerun or Foxglove), so that a
+        run whose only output is its summary does not pay for an SVD per window that nothing shows."""
+        if self._window:
+            raise SvfdiError("internal error: hankel_sigma can only be dropped before the first window")
+        self._feature.skip_hankel_sigma()
+
     def reset(self) -> None:
         """After a gap in the stream: windows restart from new samples; the alarm state is kept."""
         self._feature.reset()

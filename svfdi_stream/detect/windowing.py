@@ -191,6 +191,11 @@ class Windowed:
         """Number of ``hankel_sigma`` values per window (0 when the window has no data Hankel)."""
         return 0 if self._hsig is None else self._hsig.rank
 
+    def skip_hankel_sigma(self) -> None:
+        """Windows carry no ``hankel_sigma`` from now on (``hankel_rank`` 0): for a run whose outputs record
+        no windows, which then does not pay for the data Hankel's SVD of every window."""
+        self._hsig = None
+
     def reset(self) -> None:
         """Forget the buffered samples (after a gap): the next window needs a full span of new samples."""
         self._dec.reset()
