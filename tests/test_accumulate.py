@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy import stats
+from scipy import special, stats
 
-from svfdi_stream.detect.accumulate import (AccumulatedGLR, candidate_lengths, chi2_evidence, long_run_variance,
-                                            whitening)
+from svfdi_stream.detect.accumulate import (AccumulatedGLR, candidate_lengths, chi2_evidence, chi2_evidence_one,
+                                            long_run_variance, whitening)
 from svfdi_stream.errors import ConfigError
 
 GROUPS = [[0], [1], [0, 1, 2]]
@@ -125,6 +125,28 @@ def test_evidence_of_a_large_change_stays_finite_and_grows():
     acc, _, _ = _acc()
     out = acc.update(np.full((10, 3), 1e4))
     assert np.all(np.isfinite(out)) and out[-1] > 1e6
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4, 5, 8, 13, 20])
+def test_the_compiled_evidence_equals_the_vectorised_one(k):
+    """The per-window kernel's χ² evidence against :func:`chi2_evidence` (scipy's where that is finite)
+    from 0 to far beyond the underflow of the tail, across its series / continued-fraction switch."""
+    x = np.concatenate([[0.0, 1e-8, 1e-3], np.linspace(0.01, 60.0, 400), np.geomspace(60.0, 1e5, 200),
+                        np.arange(max(k - 3, 0), k + 6, 0.25)])
+    want = chi2_evidence(x, k)
+    got = np.array([chi2_evidence_one(v, k) for v in x])
+    # where the tail probability is a normal double, scipy's is exact; beyond, the vectorised function is
+    # an asymptotic series cut at O(y⁻³), so the reference there is the series Γ(a, y) ~ y^(a-1) e^(-y)
+    # Σ_n (a-1)...(a-n) / yⁿ to 40 terms (exact for integer a, far below round-off at y > 300 otherwise)
+    normal = stats.chi2.sf(x, k) > 1e-290
+    np.testing.assert_allclose(got[normal], want[normal], rtol=2e-12, atol=1e-13)
+    a, y = k / 2, x[~normal] / 2
+    terms = np.cumprod([(a - n) / y for n in range(1, 40)], axis=0)
+    series = y - (a - 1) * np.log(y) + special.gammaln(a) - np.log1p(terms.sum(axis=0))
+    np.testing.assert_allclose(got[~normal], series, rtol=1e-13)
+    np.testing.assert_allclose(got[~normal], want[~normal], rtol=1e-7)
+    order = np.argsort(x)
+    assert np.all(np.diff(got[order]) >= 0)
 
 
 class _BlockPower:

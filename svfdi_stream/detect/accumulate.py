@@ -28,6 +28,8 @@ hour of nominal data shows.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 from scipy import special as _sc
@@ -62,30 +64,95 @@ def chi2_evidence(x: np.ndarray, k: int) -> np.ndarray:
 
 
 @njit(**JIT)
-def _best_lengths(S, pos, n, lengths, var, gstart, gcols, count):  # pragma: no cover - compiled
-    """Per new window t (row pos + t of the cumulative sums S) and hypothesis j: the largest
-    g_j(ℓ) = Σ_c ((S[t] - S[t - ℓ]) / ℓ)² / v_c(ℓ) over the lengths ℓ already covered by windows since the
-    reset, and the index of its (first, i.e. shortest) length; -1 where no length is covered yet."""
+def chi2_evidence_one(x, k):  # pragma: no cover - compiled
+    """-ln P(χ²(k) ≥ x) of one value, the compiled twin of :func:`chi2_evidence` (which the tests hold it
+    to): k = 1 by erfc (its asymptotic series where erfc underflows), k = 2 in closed form, else the
+    regularised upper incomplete gamma Q(k/2, x/2) in logarithms (series for x/2 < k/2 + 1, a Lentz
+    continued fraction beyond), finite for every finite x."""
+    if x <= 0.0:
+        return 0.0
+    if k == 2:
+        return 0.5 * x
+    if k == 1:
+        z = math.sqrt(0.5 * x)
+        if z < 26.0:
+            return -math.log(math.erfc(z))
+        t = 1.0 / (2.0 * z * z)  # erfc z = exp(-z²) / (z √π) · (1 - t + 3t² - 15t³ + 105t⁴ - ...)
+        return z * z + math.log(z * math.sqrt(math.pi)) - math.log(1.0 - t + 3.0 * t * t - 15.0 * t ** 3
+                                                                   + 105.0 * t ** 4)
+    a, y = 0.5 * k, 0.5 * x
+    lead = -y + a * math.log(y) - math.lgamma(a)
+    if y < a + 1.0:  # P(a, y) = exp(lead) Σ yⁿ / (a (a+1) ... (a+n)); Q = 1 - P
+        ap, term = a, 1.0 / a
+        total = term
+        for _ in range(10000):
+            ap += 1.0
+            term *= y / ap
+            total += term
+            if abs(term) < abs(total) * 1e-17:
+                break
+        return -math.log1p(-math.exp(lead + math.log(total)))
+    tiny = 1e-300
+    b = y + 1.0 - a
+    c = 1.0 / tiny
+    d = 1.0 / b
+    h = d
+    for i in range(1, 10000):
+        an = -i * (i - a)
+        b += 2.0
+        d = an * d + b
+        if abs(d) < tiny:
+            d = tiny
+        c = b + an / c
+        if abs(c) < tiny:
+            c = tiny
+        d = 1.0 / d
+        delta = d * c
+        h *= delta
+        if abs(delta - 1.0) < 1e-16:
+            break
+    return -(lead + math.log(h))
+
+
+@njit(**JIT)
+def _scan(S, pos, w, lengths, var, gstart, gcols, dims, count, best, blen, bgrp):  # pragma: no cover
+    """The whole per-window step in one compiled pass: the new windows' cumulative sums into rows
+    pos .. pos + n - 1 of S (as ``S[pos - 1] + cumsum(w)``), then per window and hypothesis j the largest
+    g_j(ℓ) over the lengths covered since the reset (the first, i.e. shortest, length on ties) and its
+    evidence, and the hypothesis of the largest evidence (the first on ties); 0 where no length is
+    covered yet."""
+    n, C = w.shape
     G = gstart.shape[0] - 1
-    gb = np.full((n, G), -1.0)
-    jl = np.zeros((n, G), np.int64)
+    run = np.zeros(C)
     for t in range(n):
         r = pos + t
+        for c in range(C):
+            run[c] += w[t, c]
+            S[r, c] = S[pos - 1, c] + run[c]
         seen = count + 1 + t
-        for i in range(lengths.shape[0]):
-            ell = lengths[i]
-            if seen < ell:
-                continue
-            for j in range(G):
+        top, tl, tj = -np.inf, 0, 0
+        for j in range(G):
+            gb, il = -1.0, -1
+            for i in range(lengths.shape[0]):
+                ell = lengths[i]
+                if seen < ell:
+                    continue
                 acc = 0.0
                 for q in range(gstart[j], gstart[j + 1]):
                     c = gcols[q]
                     m = (S[r, c] - S[r - ell, c]) / ell
                     acc += m * m / var[i, c]
-                if acc > gb[t, j]:
-                    gb[t, j] = acc
-                    jl[t, j] = i
-    return gb, jl
+                if acc > gb:
+                    gb, il = acc, i
+            if il < 0:
+                continue
+            ev = chi2_evidence_one(gb, dims[j])
+            if ev > top:
+                top, tl, tj = ev, lengths[il], j
+        if top == -np.inf:
+            best[t], blen[t], bgrp[t] = 0.0, 0, 0
+        else:
+            best[t], blen[t], bgrp[t] = top, tl, tj
 
 
 LENGTHS_S = (10.0, 20.0, 40.0, 60.0, 90.0, 130.0, 180.0, 250.0, 350.0, 480.0, 600.0)
@@ -137,9 +204,8 @@ def long_run_variance(seqs: list[np.ndarray], lengths: np.ndarray) -> np.ndarray
 class AccumulatedGLR:
     """The accumulated GLR over candidate onsets (see the module docstring).
 
-    Per window: the window's cumulative sum into a buffer, then one compiled pass over lengths and
-    hypotheses (:func:`_best_lengths`) and the χ² evidence of each hypothesis's best length: tens of µs
-    per streamed window.
+    Per window, in one compiled call (:func:`_scan`): the window's cumulative sum into a buffer, a pass
+    over lengths and hypotheses, and the χ² evidence of each hypothesis's best length.
 
     Parameters
     ----------
@@ -170,8 +236,7 @@ class AccumulatedGLR:
         self._var = self.lrv / self.lengths[:, None] + self.bias_var[None, :]  # (M, c)
         self._gstart = np.cumsum([0] + [len(g) for g in self.groups]).astype(np.int64)  # hypothesis j: its
         self._gcols = np.array([i for g in self.groups for i in g], np.int64)  # components gcols[gstart[j]:gstart[j+1]]
-        dims = np.array([len(g) for g in self.groups])
-        self._by_dim = [(int(k), np.nonzero(dims == k)[0]) for k in np.unique(dims)]
+        self._dims = np.array([len(g) for g in self.groups], np.int64)
         self.reset()
 
     @property
@@ -203,29 +268,20 @@ class AccumulatedGLR:
 
     def _update(self, w: np.ndarray):
         """The means since each candidate onset from differences of cumulative sums; per hypothesis the
-        best length by g (the evidence is increasing in g for a fixed dimension, :func:`_best_lengths`),
-        then the evidence of those only."""
+        best length by g (the evidence is increasing in g for a fixed dimension), then the evidence of
+        those only: one compiled call (:func:`_scan`)."""
         n, H = w.shape[0], int(self.lengths.max())
+        best, blen, bgrp = np.empty(n), np.empty(n, np.int64), np.empty(n, np.int64)
         if n == 0:
-            return np.empty(0), np.empty(0, np.int64), np.empty(0, np.int64)
+            return best, blen, bgrp
         if self._pos + n > self._buf.shape[0]:  # move the last H sums to the front
             self._buf[:H] = self._buf[self._pos - H:self._pos]
             self._pos = H
-        pos = self._pos
-        S = self._buf
-        S[pos:pos + n] = S[pos - 1] + np.cumsum(w, axis=0)
-        gb, jl = _best_lengths(S, pos, n, self.lengths, self._var, self._gstart, self._gcols, self._count)
-        ev = np.empty_like(gb)
-        for k, cols in self._by_dim:
-            ev[:, cols] = chi2_evidence(gb[:, cols], k)
-        ev[gb < 0] = -np.inf
-        jg = np.argmax(ev, axis=1)
-        best = ev[np.arange(n), jg]
-        none = ~np.isfinite(best)
-        blen = np.where(none, 0, self.lengths[jl[np.arange(n), jg]])
+        _scan(self._buf, self._pos, np.ascontiguousarray(w), self.lengths, self._var, self._gstart, self._gcols,
+              self._dims, self._count, best, blen, bgrp)
         self._pos += n
         self._count += n
-        return np.where(none, 0.0, best), blen.astype(np.int64), np.where(none, 0, jg).astype(np.int64)
+        return best, blen, bgrp
 
     def to_json(self) -> dict:
         return {"groups": self.groups, "lengths": self.lengths.tolist(), "lrv": self.lrv.tolist(),
