@@ -80,6 +80,29 @@ def test_orth_cols_matches_householder_and_refuses_rank_deficiency():
     assert not orth_cols(X, Q)
 
 
+def test_orth_against_gives_an_orthonormal_complement_block():
+    # the hop-1 step's W: orthonormal, orthogonal to U, the same span as the part of R outside U
+    from svfdi_stream.engine._small import orth_against
+
+    rng = np.random.default_rng(1)
+    n, m = 96, 13
+    U, _ = np.linalg.qr(rng.standard_normal((n, m)))
+    for scale in (1.0, 1e-150, 1e150):
+        R = (U @ rng.standard_normal((m, 2)) + 1e-7 * rng.standard_normal((n, 2))) * scale  # mostly inside U
+        W = np.empty((n, 2))
+        assert orth_against(U, R, W)
+        np.testing.assert_allclose(W.T @ W, np.eye(2), atol=1e-13)
+        assert np.max(np.abs(U.T @ W)) <= 1e-13
+        P = R - U @ (U.T @ R)
+        np.testing.assert_allclose(np.linalg.norm(P - W @ (W.T @ P)) / np.linalg.norm(P), 0.0, atol=1e-7)
+    R = np.column_stack([U[:, 3], U[:, 3] + U[:, 4]])  # entirely inside U: fixed directions stand in
+    W = np.empty((n, 2))
+    assert orth_against(U, R, W)
+    assert np.max(np.abs(U.T @ W)) <= 1e-13
+    R[5, 1] = np.nan
+    assert not orth_against(U, R, W) or np.isfinite(W).all()
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_monitor_shape_random_block_splits_agree(seed):
     # windows inside one block slide Z from the last window; windows across blocks take the product G Q:

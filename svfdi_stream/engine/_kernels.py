@@ -43,7 +43,7 @@ from numba import njit
 
 from svfdi_stream.config import JIT
 from svfdi_stream.engine._dense import WV_PER_K, WV_PER_N, gram_top, gram_top_vectors, sigma_error
-from svfdi_stream.engine._small import orth_cols
+from svfdi_stream.engine._small import orth_against, orth_cols
 
 EPS = 2.220446049250313e-16
 LAZY_HOP = 8  # from this hop on, Z = G Q is recomputed per window instead of slid per sample
@@ -210,9 +210,10 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
     directions carry most of it. The only O(n²) work is G W (n² k); the m best Ritz vectors of the
     (m + k)-space become the new Q, with Z = G Q, A = diag(θ) and S = Zᵀ Z carried along exactly: one step of
     block Lanczos restarted at m vectors, far faster convergence than orthogonal iteration for the same
-    product. W is orthogonalised against U twice before its QR (once more around a second QR when that is
-    not enough); returns False (state untouched) when W is still not orthogonal to U to round-off, so that
-    the caller uses plain orthogonal iteration instead.
+    product. W comes from Gram-Schmidt twice against U and its own earlier columns (``_small.orth_against``,
+    no LAPACK QR: its work-space query and copies cost more than the arithmetic of an n × 2 block); returns
+    False (state untouched) when W is not orthonormal and orthogonal to U to round-off, so that the caller
+    uses plain orthogonal iteration instead.
     """
     n, m = Q.shape
     if ritz:
@@ -232,24 +233,9 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
     else:
         R = GU - np.dot(U, T11)
     k = R.shape[1]
-    R -= np.dot(U, np.dot(U.T, R))
-    R -= np.dot(U, np.dot(U.T, R))
-    for j in range(k):  # unit columns: the QR then sees the directions, not the (very unequal) residual sizes
-        nr = 0.0
-        for i in range(n):
-            nr += R[i, j] * R[i, j]
-        nr = np.sqrt(nr)
-        if nr > 0.0:
-            for i in range(n):
-                R[i, j] /= nr
-    W, _r = np.linalg.qr(R)
-    W = np.ascontiguousarray(W)
-    if np.max(np.abs(np.dot(U.T, W))) > 1e3 * EPS:
-        W -= np.dot(U, np.dot(U.T, W))
-        W, _r = np.linalg.qr(W)
-        W = np.ascontiguousarray(W)
-        if np.max(np.abs(np.dot(U.T, W))) > 1e3 * EPS:
-            return False
+    W = np.empty((n, k))
+    if not orth_against(U, R, W):
+        return False
     GW = np.dot(G, W)
     mk = m + k
     T = np.empty((mk, mk))

@@ -91,3 +91,79 @@ def orth_cols(X, Q):
         Yt[:, :] = Y.T
     return False
 
+
+
+@njit(**JIT)
+def orth_against(U, R, W):
+    """W ← an orthonormal basis of the part of span(R) orthogonal to the orthonormal U (n × m, R n × k).
+
+    Classical Gram-Schmidt twice per column (against U and the columns already done), each column scaled
+    to unit length first; a column that loses more than 1 - 1e-8 of its length to the projections is
+    replaced by a fixed well-spread vector, projected the same way. Returns False when the result is not
+    orthonormal and orthogonal to U to 1e3 u (the caller then takes another step), True otherwise.
+    """
+    n, m = U.shape
+    k = R.shape[1]
+    c = np.empty(m + k)
+    w = np.empty(n)
+    for j in range(k):
+        for attempt in range(2):
+            if attempt == 0:
+                for i in range(n):
+                    w[i] = R[i, j]
+            else:
+                for i in range(n):
+                    w[i] = np.cos(0.7548776662466927 * (i + 1) * (j + 2) + 0.5698402909980532 * j)
+            s = 0.0
+            for i in range(n):
+                s += w[i] * w[i]
+            if not 0.0 < s < np.inf:
+                continue
+            s = 1.0 / np.sqrt(s)
+            for i in range(n):
+                w[i] *= s
+            for _pass in range(2):
+                for l in range(m + j):
+                    c[l] = 0.0
+                for i in range(n):
+                    wi = w[i]
+                    ui = U[i]
+                    for l in range(m):
+                        c[l] += ui[l] * wi
+                    wr = W[i]
+                    for l in range(j):
+                        c[m + l] += wr[l] * wi
+                for i in range(n):
+                    acc = 0.0
+                    ui = U[i]
+                    for l in range(m):
+                        acc += ui[l] * c[l]
+                    wr = W[i]
+                    for l in range(j):
+                        acc += wr[l] * c[m + l]
+                    w[i] -= acc
+            s = 0.0
+            for i in range(n):
+                s += w[i] * w[i]
+            if s > 1e-16:  # (of a unit vector: not lost to the projections)
+                s = 1.0 / np.sqrt(s)
+                for i in range(n):
+                    W[i, j] = w[i] * s
+                break
+            if attempt == 1:
+                return False
+    # the check: [U, W]ᵀ W = [0; I] to 1e3 u
+    for j in range(k):
+        for l in range(m + k):
+            acc = 0.0
+            if l < m:
+                for i in range(n):
+                    acc += U[i, l] * W[i, j]
+                want = 0.0
+            else:
+                for i in range(n):
+                    acc += W[i, l - m] * W[i, j]
+                want = 1.0 if l - m == j else 0.0
+            if not abs(acc - want) <= 1e3 * EPS:
+                return False
+    return True

@@ -170,6 +170,7 @@ class WindowSVD:
 
         self.channels, self.rows, self.cols, self.rank, self.hop = p, L, K, r, h
         self.method, self.vectors, self.guard = method, bool(vectors), g
+        self._fast = method == "fast"
         self.tol, self.refresh = float(tol), refresh
         self._n = p * L
         self._N = L + K - 1
@@ -261,20 +262,22 @@ class WindowSVD:
         if y.ndim != 2 or y.shape[1] != self.channels:
             raise DataError(f"block must have shape (n, {self.channels}), got {np.shape(block)}", field="block")
         n = y.shape[0]
-        out = np.empty((self._count_windows(n), self.rank))
+        seen = self._seen
+        if self.hop == 1 and seen >= self._N - 1:  # every sample ends a window (the per-window latency path)
+            n_win = n
+        else:
+            n_win = self._count_windows(n)
+        out = np.empty((n_win, self.rank))
         if n:
-            if self.method == "fast":
-                written = self._update_fast(y, out)
+            if self._fast:
+                written = self._kern.update_packed(y, self._cfg, self._ist, self._fst, self._buf, out, self.tol)
             else:
                 written = self._update_exact(y, out)
-            if written != out.shape[0]:  # pragma: no cover - internal consistency
+            if written != n_win:  # pragma: no cover - internal consistency
                 raise RuntimeError("window count mismatch")
-        self._seen += n
+        self._seen = seen + n
         self._samples += n
         return out
-
-    def _update_fast(self, y: np.ndarray, out: np.ndarray) -> int:
-        return self._kern.update_packed(y, self._cfg, self._ist, self._fst, self._buf, out, self.tol)
 
     def _update_exact(self, y: np.ndarray, out: np.ndarray) -> int:
         N, L, K, p, r = self._N, self.rows, self.cols, self.channels, self.rank
