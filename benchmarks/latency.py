@@ -55,16 +55,18 @@ def markdown(report: dict, command: str) -> str:
         "median/p99: one `update` call completing one window (streaming latency incl. the Python wrapper); "
         "baseline: rebuild the Hankel + `numpy.linalg.svd(compute_uv=False)`; gram: a sliding Gram kept by "
         "its rank-2 change per sample + `eigvalsh` per window (the faster of numba's and numpy's), and vs "
-        "gram = gram / median (>= 1: the engine is not slower); batch x: baseline over the per-window time "
+        "gram = gram / median (>= 1: the engine is not slower; gram cpu: the same from thread CPU time); "
+        "the latency windows run in 10 chunks, each followed by its share of baseline and Gram windows (all "
+        "three under the same load); batch x: baseline over the per-window time "
         "when fed large blocks; cpu x: the speedup from thread CPU time (less disturbed by other load); samples/s: large blocks, summed over processes; x1proc: 2-process "
         "throughput over 1-process; dense: windows the tracker did not certify (the Gram eigen-solve; svd: "
         "of those, by the SVD of H); max_rel_err: max |σ̂-σ|/σ_1 against the baseline on the checked "
         "windows; state: the engine's arrays.",
         "",
         "| signal | workload | hop | proc | median µs | p99 µs | baseline µs | speedup | cpu x | target | gram µs "
-        "| vs gram | batch x | max_rel_err | checked | samples/s | x1proc | steps/win | dense | svd "
+        "| vs gram | gram cpu | batch x | max_rel_err | checked | samples/s | x1proc | steps/win | dense | svd "
         "| state kB | RSS MB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for d in report["results"]:
         easy = d["signal"] == "modes"
@@ -75,7 +77,8 @@ def markdown(report: dict, command: str) -> str:
         lines.append(
             f"| {d['signal']} | {d['workload']} | {d['hop']} | {d['processes']} | {d['median_us']:.1f} "
             f"| {d['p99_us']:.1f} | {d['baseline_median_us']:.0f} | {d['speedup']:.1f} | {d['speedup_cpu']:.1f} | {tgt} "
-            f"| {d['gram_median_us']:.1f} | {d['vs_gram']:.2f} | {d['batch_speedup']:.1f} "
+            f"| {d['gram_median_us']:.1f} | {d['vs_gram']:.2f} | {d.get('vs_gram_cpu', float('nan')):.2f} "
+            f"| {d['batch_speedup']:.1f} "
             f"| {d['max_rel_err']:.1e} | {d['checked']} | {d['samples_per_s']:.0f} "
             f"| {'' if ratio is None else f'{ratio:.2f}'} | {d['steps_per_window']:.2f} "
             f"| {d['fallback_share']:.1%} | {d['svd_share']:.1%} | {d['state_bytes'] / 1024:.0f} "
@@ -92,16 +95,19 @@ def summary(report: dict) -> list[str]:
     out = []
     if hard:
         worst_gram = min(hard, key=lambda d: d["vs_gram"])
-        worst_base = min(hard, key=lambda d: d["speedup"])
+        worst_cpu = min(hard, key=lambda d: d.get("vs_gram_cpu", d["vs_gram"]))
+        worst_base = min(hard, key=lambda d: d["speedup_cpu"])
         out += [
             "## No cliff (hard signals, 1 process)",
             "",
-            f"Lowest engine / sliding-Gram ratio: {worst_gram['vs_gram']:.2f} ({worst_gram['signal']} "
-            f"{worst_gram['workload']} hop {worst_gram['hop']}); lowest speedup over the rebuild: "
-            f"{worst_base['speedup']:.1f}x ({worst_base['signal']} {worst_base['workload']} hop "
-            f"{worst_base['hop']}); runs below 1.0 vs gram: "
-            f"{sum(d['vs_gram'] < 1.0 for d in hard)} of {len(hard)}; below 3x over the rebuild: "
-            f"{sum(d['speedup'] < 3.0 for d in hard)} of {len(hard)}.",
+            f"Lowest engine / sliding-Gram ratio in CPU time: {worst_cpu.get('vs_gram_cpu', worst_cpu['vs_gram']):.2f} "
+            f"({worst_cpu['signal']} {worst_cpu['workload']} hop {worst_cpu['hop']}), runs below 1.0: "
+            f"{sum(d.get('vs_gram_cpu', d['vs_gram']) < 1.0 for d in hard)} of {len(hard)}; in wall time: "
+            f"{worst_gram['vs_gram']:.2f} ({worst_gram['signal']} {worst_gram['workload']} hop {worst_gram['hop']}), "
+            f"below 1.0: {sum(d['vs_gram'] < 1.0 for d in hard)} of {len(hard)}. Lowest speedup over the rebuild "
+            f"in CPU time: {worst_base['speedup_cpu']:.1f}x ({worst_base['signal']} {worst_base['workload']} hop "
+            f"{worst_base['hop']}); below 3x: {sum(d['speedup_cpu'] < 3.0 for d in hard)} of {len(hard)} "
+            f"(wall time: {sum(d['speedup'] < 3.0 for d in hard)} of {len(hard)}).",
             "",
         ]
     for d in (d for d in one if d["workload"] == "monitor"):
@@ -119,11 +125,13 @@ def summary(report: dict) -> list[str]:
         ]
     easy = [d for d in one if d["signal"] == "modes" and d["hop"] == 1]
     if easy:
-        out += ["## Hop-1 targets (modes signal, 1 process)", "", "| workload | target | measured |", "|---|---|---|"]
+        out += ["## Hop-1 targets (modes signal, 1 process)", "", "| workload | target | wall time | CPU time |",
+                "|---|---|---|---|"]
         for d in easy:
             out.append(
                 f"| {d['workload']} | {TARGETS[d['workload']]:g}x | {d['speedup']:.1f}x "
-                f"({d['median_us']:.1f} µs vs {d['baseline_median_us']:.0f} µs) |"
+                f"({d['median_us']:.1f} µs vs {d['baseline_median_us']:.0f} µs) | {d['speedup_cpu']:.1f}x "
+                f"({d['median_cpu_us']:.1f} µs vs {d['baseline_median_cpu_us']:.0f} µs) |"
             )
         out.append("")
     return out

@@ -17,7 +17,9 @@ process and as two independent streams on two processes. Per run:
   measuring process;
 - ``gram_median_us``: the plain alternative measured in the same process, a sliding Gram G = H Hᵀ kept by
   its rank-2 change per sample and ``eigvalsh`` of it per window (the faster of numba's and numpy's
-  ``eigvalsh`` counts), and ``vs_gram`` = gram_median_us / median_us (>= 1: the engine is not slower);
+  ``eigvalsh`` counts), and ``vs_gram`` = gram_median_us / median_us (>= 1: the engine is not slower;
+  ``vs_gram_cpu`` the same from thread CPU time). The latency windows run in 10 chunks, each followed by
+  its share of the baseline's and the Gram's windows, so that all three are timed under the same load;
 - ``fallback_share``: windows the tracked subspace did not certify, of them ``dense_share`` from the
   eigen-solve of the maintained Gram and ``svd_share`` from the SVD of H; ``steps_per_window``: subspace
   improvement steps per window;
@@ -231,21 +233,73 @@ def measure(run: Run, barrier: object | None = None) -> dict:
     eng.update(y[:pos])  # compile (or load the cache) and fill the first windows
     if barrier is not None:
         barrier.wait()
-    # ---- latency: one update call per window ----
+    # ---- latency (one update call per window), with the baseline and the sliding Gram side by side: the
+    # latency windows run in 10 chunks, each followed by its share of baseline and Gram windows, so that the
+    # three see the same load on shared cores (their ratios are what the suite reports) ----
     lat = np.empty(n_lat)
     lat_cpu = np.empty(n_lat)
     sig = np.empty((n_lat, r))
     clock = time.perf_counter_ns
     cpu = time.thread_time_ns  # CPU time of this thread: less sensitive to other load on shared cores
-    for w in range(n_lat):
-        blk = y[pos : pos + h]
-        c0 = cpu()
-        t0 = clock()
-        out = eng.update(blk)
-        lat[w] = clock() - t0
-        lat_cpu[w] = cpu() - c0
-        sig[w] = out[0]
-        pos += h
+    idx = np.unique(np.linspace(0, n_lat - 1, max(1, run.checked)).astype(int))
+    base = np.empty(idx.size)
+    base_cpu = np.empty(idx.size)
+    err = 0.0
+    # the sliding Gram (rank-2 update per sample) + eigvalsh per window, one call per window
+    n_g = max(1, min(run.checked, n_lat))
+    e0 = N - 1 + warm * h  # the first latency window's end
+    Hg = _hankel(y[e0 - N + 1 : e0 + 1], L, K)
+    G = Hg @ Hg.T
+    gram_window(y, L, K, h, G, e0, 1)  # compile / load, then restart from the exact Gram
+    G = Hg @ Hg.T
+    half = (n_g + 1) // 2
+    gram = np.empty(half)  # eigvalsh inside the numba kernel
+    gram_np = np.empty(half)  # the kernel's update, then numpy's eigvalsh (whichever is faster counts)
+    gram_c = np.empty(half)
+    gram_np_c = np.empty(half)
+    g_end = e0
+    n_chunks = min(10, n_lat)
+    bounds = np.linspace(0, n_lat, n_chunks + 1).astype(int)
+    b_done = 0
+    g_done = 0
+    for c in range(n_chunks):
+        for w in range(bounds[c], bounds[c + 1]):
+            blk = y[pos : pos + h]
+            c0 = cpu()
+            t0 = clock()
+            out = eng.update(blk)
+            lat[w] = clock() - t0
+            lat_cpu[w] = cpu() - c0
+            sig[w] = out[0]
+            pos += h
+        while b_done < idx.size and idx[b_done] < bounds[c + 1]:  # rebuild + SVD, also the reference values
+            w = int(idx[b_done])
+            end = N - 1 + (warm + w) * h
+            c1 = cpu()
+            t1 = clock()
+            s = np.linalg.svd(_hankel(y[end - N + 1 : end + 1], L, K), compute_uv=False)
+            base[b_done] = clock() - t1
+            base_cpu[b_done] = cpu() - c1
+            err = max(err, float(np.max(np.abs(sig[w] - s[:r])) / s[0]))
+            b_done += 1
+        while g_done < (n_g * (c + 1)) // n_chunks:
+            j = g_done
+            c1 = cpu()
+            t1 = clock()
+            if j % 2 == 0:
+                gram_window(y, L, K, h, G, g_end, 0)
+                gram[j // 2] = clock() - t1
+                gram_c[j // 2] = cpu() - c1
+            else:
+                gram_window(y, L, K, h, G, g_end, 1)
+                np.linalg.eigvalsh(G)
+                gram_np[j // 2] = clock() - t1
+                gram_np_c[j // 2] = cpu() - c1
+            g_end += h
+            g_done += 1
+    n_np = max(1, n_g // 2) if n_g > 1 else 0
+    gram, gram_c = gram[:half], gram_c[:half]
+    gram_np, gram_np_c = (gram_np[:n_np], gram_np_c[:n_np]) if n_np else (gram, gram_c)
     # ---- throughput: large blocks ----
     n_b = run.batch_windows * h
     step = max(h, 4096 - 4096 % h)
@@ -255,47 +309,12 @@ def measure(run: Run, barrier: object | None = None) -> dict:
         eng.update(y[k : min(k + step, pos + n_b)])
         k += step
     t_batch = (clock() - t0) * 1e-9
-    # ---- baseline (and the reference values) on evenly spread latency windows ----
-    idx = np.unique(np.linspace(0, n_lat - 1, max(1, run.checked)).astype(int))
-    base = np.empty(idx.size)
-    base_cpu = np.empty(idx.size)
-    err = 0.0
-    for j, w in enumerate(idx):
-        end = N - 1 + (warm + w) * h
-        c1 = cpu()
-        t1 = clock()
-        s = np.linalg.svd(_hankel(y[end - N + 1 : end + 1], L, K), compute_uv=False)
-        base[j] = clock() - t1
-        base_cpu[j] = cpu() - c1
-        err = max(err, float(np.max(np.abs(sig[w] - s[:r])) / s[0]))
     sv = np.empty(max(1, run.svds))
     for j in range(sv.size):
         end = N - 1 + (warm + int(idx[j % idx.size])) * h
         t1 = clock()
         svds(_hankel(y[end - N + 1 : end + 1], L, K), k=r, return_singular_vectors=False, random_state=0)
         sv[j] = clock() - t1
-    # ---- sliding Gram (rank-2 update per sample) + eigvalsh per window, one call per window ----
-    n_g = max(1, min(run.checked, n_lat))
-    e0 = N - 1 + warm * h  # the first latency window's end
-    Hg = _hankel(y[e0 - N + 1 : e0 + 1], L, K)
-    G = Hg @ Hg.T
-    gram_window(y, L, K, h, G, e0, 1)  # compile / load, then restart from the exact Gram
-    G = Hg @ Hg.T
-    gram = np.empty(n_g)  # eigvalsh inside the numba kernel
-    gram_np = np.empty(n_g)  # the kernel's update, then numpy's eigvalsh (whichever is faster counts)
-    end = e0
-    for j in range(n_g):
-        t1 = clock()
-        if j % 2 == 0:
-            gram_window(y, L, K, h, G, end, 0)
-            gram[j // 2] = clock() - t1
-        else:
-            gram_window(y, L, K, h, G, end, 1)
-            np.linalg.eigvalsh(G)
-            gram_np[j // 2] = clock() - t1
-        end += h
-    gram = gram[: (n_g + 1) // 2]
-    gram_np = gram_np[: max(1, n_g // 2)] if n_g > 1 else gram
     st = eng.state
     return {
         "lat_ns": lat,
@@ -310,6 +329,8 @@ def measure(run: Run, barrier: object | None = None) -> dict:
         "peak_rss_mb": _peak_rss_mb(),
         "gram_ns": gram,
         "gram_np_ns": gram_np,
+        "gram_cpu_ns": gram_c,
+        "gram_np_cpu_ns": gram_np_c,
         "state_bytes": eng.nbytes,
         "dense": st.dense,
         "svd": st.svd,
@@ -326,6 +347,9 @@ def _combine(run: Run, parts: list[dict]) -> dict:
     sv = np.concatenate([d["svds_ns"] for d in parts]) / 1e3
     gram = min(  # the faster of the two plain sliding-Gram variants
         float(np.median(np.concatenate([d[k] for d in parts]))) / 1e3 for k in ("gram_ns", "gram_np_ns")
+    )
+    gram_cpu = min(
+        float(np.median(np.concatenate([d[k] for d in parts]))) / 1e3 for k in ("gram_cpu_ns", "gram_np_cpu_ns")
     )
     lat_cpu = float(np.median(np.concatenate([d["lat_cpu_ns"] for d in parts]))) / 1e3
     base_cpu = float(np.median(np.concatenate([d["base_cpu_ns"] for d in parts]))) / 1e3
@@ -352,6 +376,8 @@ def _combine(run: Run, parts: list[dict]) -> dict:
         "svd_share": round(sum(d["svd"] for d in parts) / max(windows, 1), 4),
         "gram_median_us": round(gram, 2),
         "vs_gram": round(gram / med, 2),
+        "gram_median_cpu_us": round(gram_cpu, 2),
+        "vs_gram_cpu": round(gram_cpu / max(lat_cpu, 1e-3), 2),
         "state_bytes": max(d["state_bytes"] for d in parts),
         "state_model": {"n2": (p * L) ** 2, "Np": (L + K - 1) * p},
     }  # fmt: skip
