@@ -356,7 +356,7 @@ def test_dense_gram_eigenvalues_and_their_bound(n):
         cnt = np.empty(k, dtype=np.int64)
         got = np.empty(k)
         fro = float(np.sqrt(np.sum(G * G)))
-        delta = _dense.gram_top(G, k, fro, W, wv, cnt, got)
+        delta = _dense.gram_top(G, k, fro, W, wv, cnt, got, np.empty(0))
         want = np.linalg.eigvalsh(G)[::-1][:k]
         assert np.all(np.abs(got - want) <= delta)
         assert delta <= 1e-12 * fro + 1e-299  # of order n u ‖G‖_F

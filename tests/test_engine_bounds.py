@@ -49,15 +49,19 @@ def test_sturm_newton_brackets_hold_the_eigenvalues(n):
         k = min(n, 8)
         e = np.zeros(n)
         e[: n - 1] = e_
-        lam = np.empty(k)
-        ws = np.empty(_dense.WV_PER_K * k)
-        width = _dense.top_eigenvalues(d.copy(), e, np.empty(n), k, lam, ws, np.empty(k, dtype=np.int64))
         T = np.diag(d) + np.diag(e_, 1) + np.diag(e_, -1)
         want = np.linalg.eigvalsh(T)[::-1][:k]
         t_norm = float(np.max(np.abs(d) + np.r_[0, np.abs(e_)] + np.r_[np.abs(e_), 0]))
-        slack = 0.5 * width + 5 * _dense.EPS * t_norm + 4 * n * _dense.EPS * t_norm
-        assert np.all(np.abs(lam - want) <= slack), (d[:4], np.abs(lam - want) / slack)
-        assert width <= 4.1 * _dense.EPS * t_norm + 1e-299  # the bracket width it claims is the tight one
+        # starting points: none, close (the last window's values), poor (all at the top one), wrong order
+        spread = np.ptp(want) + t_norm
+        for warm in (np.empty(0), want + 1e-3 * spread * rng.standard_normal(k), np.full(k, want[0]),
+                     want[::-1].copy(), np.full(k, 10 * t_norm)):
+            lam = np.empty(k)
+            ws = np.empty(_dense.WV_PER_K * k)
+            width = _dense.top_eigenvalues(d.copy(), e, np.empty(n), k, lam, ws, np.empty(k, dtype=np.int64), warm)
+            slack = 0.5 * width + 5 * _dense.EPS * t_norm + 4 * n * _dense.EPS * t_norm
+            assert np.all(np.abs(lam - want) <= slack), (d[:4], warm[:2], np.abs(lam - want) / slack)
+            assert width <= 4.1 * _dense.EPS * t_norm + 1e-299  # the bracket width it claims is the tight one
 
 
 @pytest.mark.parametrize("kind", ["modes", "noise_tone", "dead_channel"])

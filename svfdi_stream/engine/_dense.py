@@ -36,7 +36,7 @@ from svfdi_stream.config import JIT
 
 EPS = 2.220446049250313e-16
 DENSE_C = 2.0  # c in the backward-error bound c n u ‖G‖_F of the tridiagonalisation
-WV_PER_N, WV_PER_K = 5, 9  # the work vector of ``gram_top``: 5 n + 9 k floats
+WV_PER_N, WV_PER_K = 5, 10  # the work vector of ``gram_top``: 5 n + 10 k floats
 
 
 @njit(**JIT)
@@ -103,7 +103,7 @@ def tridiagonalize(G, W, d, e, v, w):
 
 
 @njit(**JIT)
-def top_eigenvalues(d, e, e2, k, lam, ws, cnt):
+def top_eigenvalues(d, e, e2, k, lam, ws, cnt, warm):
     """The k largest eigenvalues of the tridiagonal (d, e), largest first, into lam; returns the width w.
 
     Each eigenvalue is bracketed by Sturm counts (cnt(x) = number of eigenvalues below x, from the signs of
@@ -114,7 +114,11 @@ def top_eigenvalues(d, e, e2, k, lam, ws, cnt):
     side; a point outside the bracket, or a step not below half the last one, falls back to bisection.
     Whatever chooses the points, the result is a bracket of width <= w certified by the counts, which is all
     the error bound uses (see ``dense_bound``); Newton only needs far fewer counts (about 15 instead of 55).
-    The k lanes run side by side so that the pivots' divisions pipeline. ``ws`` is work space (9 k floats).
+    The k lanes run side by side so that the pivots' divisions pipeline. ``ws`` is work space (10 k floats).
+    ``warm`` (k values, or empty): starting points, e.g. the last window's eigenvalues when G changed by a
+    few rank-2 terms since (each moves by at most their norm, Weyl); Newton then runs from there without
+    waiting for isolation, until a step fails to halve (then bisection and the isolation rule take over).
+    The brackets are counted either way, so a poor warm start costs time, never accuracy.
     """
     n = d.shape[0]
     lo = np.inf
@@ -143,12 +147,15 @@ def top_eigenvalues(d, e, e2, k, lam, ws, cnt):
     ca = ws[6 * k : 7 * k]  # cnt(a), cnt(b): the bracket holds cb - ca eigenvalues
     cb = ws[7 * k : 8 * k]
     wref = ws[8 * k : 9 * k]  # the last Newton step (inf: none)
+    free = ws[9 * k : 10 * k]  # 1: Newton allowed before isolation (warm start, not yet failed)
+    use_warm = warm.shape[0] >= k
     for j in range(k):
         a[j] = lo  # invariant: cnt(a_j) <= n - 1 - j < cnt(b_j)
         b[j] = hi
         ca[j] = 0.0
         cb[j] = n
-        nxt[j] = 0.5 * (lo + hi)
+        nxt[j] = warm[j] if use_warm else 0.5 * (lo + hi)
+        free[j] = 1.0 if use_warm else 0.0
         wref[j] = np.inf
     for it in range(400):
         done = True
@@ -197,16 +204,19 @@ def top_eigenvalues(d, e, e2, k, lam, ws, cnt):
                 b[j] = x
                 cb[j] = cnt[j]
             prop = 0.5 * (a[j] + b[j])
-            if cb[j] - ca[j] == 1.0:  # isolated: Newton's step from x, if it shrinks (else bisection)
+            if cb[j] - ca[j] == 1.0 or free[j] == 1.0:  # Newton's step from x, if it shrinks (else bisection)
                 step = -1.0 / g[j]
-                if abs(step) < 0.25 * width:  # converged to round-off: close the other side of the bracket
+                jump = abs(step) < 0.25 * width  # converged to round-off: close the other side of the bracket
+                if jump:
                     step = 0.5 * width if below else -0.5 * width
                 xn = x + step
-                if a[j] < xn < b[j] and abs(step) <= 0.5 * wref[j]:
+                if a[j] < xn < b[j] and (jump or abs(step) <= 0.5 * wref[j]):
                     prop = xn
-                    wref[j] = abs(step)
+                    if not jump:
+                        wref[j] = abs(step)
                 else:
                     wref[j] = np.inf
+                    free[j] = 0.0
             nxt[j] = prop
     for j in range(k):
         lam[j] = 0.5 * (a[j] + b[j])
@@ -228,10 +238,11 @@ def sigma_error(lam_hat, delta):
 
 
 @njit(**JIT)
-def gram_top(G, k, fro_g, W, wv, cnt, lam):
+def gram_top(G, k, fro_g, W, wv, cnt, lam, warm):
     """λ̂_1..λ̂_k of G (largest first) into lam; returns δ (without e_G) for ‖G‖_F = fro_g.
 
-    W (n × n) and wv (``WV_PER_N`` n + ``WV_PER_K`` k floats), cnt (k ints) are work space.
+    W (n × n) and wv (``WV_PER_N`` n + ``WV_PER_K`` k floats), cnt (k ints) are work space; ``warm``: starting
+    points for the brackets (see ``top_eigenvalues``), or an empty array.
     """
     n = G.shape[0]
     d = wv[0:n]
@@ -249,7 +260,7 @@ def gram_top(G, k, fro_g, W, wv, cnt, lam):
         if i < n - 1:
             r += abs(e[i])
         tn = max(tn, r)
-    width = top_eigenvalues(d, e, e2, k, lam, wv[o : o + 9 * k], cnt)
+    width = top_eigenvalues(d, e, e2, k, lam, wv[o : o + 10 * k], cnt, warm)
     return dense_bound(n, fro_g, tn, width)
 
 

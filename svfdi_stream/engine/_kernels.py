@@ -69,7 +69,8 @@ I_DENSE = 16  # windows computed by the dense Gram eigen-solve
 I_SVD = 17  # windows computed by the SVD of H (the dense bound did not meet the tolerance)
 I_BLK_WIN = 18  # tracked windows in the current block of COST_BLOCK (their cost against a dense solve)
 I_BLK_STEPS = 19  # improvement steps those windows took
-N_ISTATE = 20
+I_WARM = 20  # theta[:r] approximates the eigenvalues of G of the window that ended at this sample (-1: none)
+N_ISTATE = 21
 BACKOFF0 = 8  # first dense stretch; doubled up to BACKOFF_MAX while retries fail within TRACK_OK windows
 BACKOFF_MAX = 1024
 TRACK_OK = 64
@@ -401,7 +402,7 @@ def _go_dense(ist, longer):
 
 
 @njit(**JIT)
-def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig):
+def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig, warm):
     """σ_1..σ_r of the window from the dense eigen-solve of the maintained G (``_dense``), into sig.
 
     Every value is certified by the gap-free bound of ``_dense`` (δ plus ``e_g``, the round-off of G):
@@ -414,7 +415,7 @@ def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig):
     if vec:
         delta = gram_top_vectors(G, m, fro_g, lam, Q) + e_g
     else:  # only the r wanted values: bisection costs per value
-        delta = gram_top(G, r, fro_g, Wd, wv, cnt, lam) + e_g
+        delta = gram_top(G, r, fro_g, Wd, wv, cnt, lam, warm) + e_g
     s1 = np.sqrt(max(lam[0] - delta, 0.0))  # σ_1 is at least this
     if not (s1 > 0.0 and delta < np.inf):
         return False
@@ -504,6 +505,7 @@ def update_kernel(
     wv = np.empty(WV_PER_N * n + WV_PER_K * m)  # work space of the dense eigen-solve
     cnt = np.empty(m, dtype=np.int64)
     lam = np.empty(m)
+    warm = np.empty(r)
     # large hops: sliding Z, A, S costs ~4 n m flops per sample, more than one BLAS product G Q per window
     lazy = hop >= LAZY_HOP
     steps_dense = n / 80.0 if lazy else n / 40.0
@@ -725,6 +727,7 @@ def update_kernel(
                     fst[F_MASS_Z] = 0.0
             ist[I_STEPPED] = ist[I_STEPPED] + 1 if stepped else 0
         if done:
+            ist[I_WARM] = t
             for i in range(r):
                 sig[i] = np.sqrt(max(theta[i], 0.0))
             ist[I_TRACK_RUN] += 1
@@ -745,11 +748,16 @@ def update_kernel(
             if not have_g:
                 _gram_at(hist, s, p, L, G, ist, t)
             e_g = 2.0 * EPS * fst[F_MASS_G] + 2.0 * n * EPS * np.sqrt(max(fro2, 0.0))
-            ok = _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig)
+            # the brackets start from this window's Ritz values (the tracker just failed here) or the last
+            # window's values (G moved by h rank-2 terms since): a speed-up only, the counts certify
+            nw = r if tracking or ist[I_WARM] == t - hop else 0
+            for i in range(nw):
+                warm[i] = theta[i]
+            ok = _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig, warm[:nw])
             if not ok and fst[F_MASS_G] > 0.0:  # maybe the round-off of the sliding sums: rebuild and retry
                 tr_g, fro2 = _rebuild_window(ring, Nr, t, s, p, L, K, hist, nrm, G, ist, fst)
                 e_g = 2.0 * n * EPS * np.sqrt(max(fro2, 0.0))
-                ok = _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig)
+                ok = _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig, warm[:nw])
             ist[I_FALLBACKS] += 1
             if ok:
                 ist[I_DENSE] += 1
@@ -772,6 +780,9 @@ def update_kernel(
                 V[:, :] = 0.0  # (Q holds G's eigenvectors when want_vec)
                 for i in range(m):
                     V[i, i] = 1.0
+                for i in range(r):  # the next dense window's starting points
+                    theta[i] = lam[i]
+            ist[I_WARM] = t if ok or restart else -1
         out[n_out, :] = sig
         n_out += 1
         ist[I_WINDOWS] += 1

@@ -34,9 +34,10 @@ G = diag(Θ, C) + [[0, Bᵀ], [B, 0]], ‖B‖ <= ‖R‖_F. (2) Dense windows (
 when σ_r sits inside a cluster of noise singular values (noise-dominated data, more rank than modes, a
 dead channel) no subspace bound can pass, because λ_max(C) is itself of the size of λ_r. Those windows
 take the eigenvalues of the maintained n × n Gram instead of the SVD of the n × K matrix H: Householder
-tridiagonalisation (backward stable, ‖E‖ <= c n u ‖G‖_F) and bisection with Sturm counts, so by Weyl each
-λ̂_i is within δ = c n u ‖G‖_F + e_G of λ_i(H Hᵀ) whatever the gaps (e_G: the round-off of the sliding
-sums). The square root is harmless for the absolute contract: |√λ̂ - √λ| <= min(√δ, δ / (√λ̂ + √(λ̂ - δ))),
+tridiagonalisation (backward stable, ‖E‖ <= c n u ‖G‖_F) and brackets of width w counted by Sturm
+sequences (shrunk by bisection until each holds one eigenvalue, then by Newton steps on det(T - x I);
+the bound needs only the counted ends), so by Weyl each λ̂_i is within δ = c n u ‖G‖_F + 5 u ‖T‖ + w + e_G
+of λ_i(H Hᵀ) whatever the gaps (e_G: the round-off of the sliding sums). The square root is harmless for the absolute contract: |√λ̂ - √λ| <= min(√δ, δ / (√λ̂ + √(λ̂ - δ))),
 so σ_i near σ_1 carry an error of about δ / (2 σ_1), and even σ_i = 0 is within √δ; a Gram error
 δ <= 1e-12 σ_1² meets 1e-6 σ_1 for every i, and here δ is about 1e-13 λ_1 at n = 256. Only windows
 whose tiny σ_i (below a few 1e-6 σ_1) miss the tighter ``tol`` go to the SVD of H.
@@ -47,6 +48,17 @@ more steps than a dense solve costs (max(2, pL / 40)), switches to dense windows
 windows, doubled (up to 1024) while the tracker keeps failing soon after it is restarted. So on any data a
 window costs at most about one dense Gram eigen-solve plus the O((pL)²) per-sample Gram update: what a
 plain sliding Gram + ``eigvalsh`` costs, and on data with a gap far less.
+
+Deferred certificates (considered, not used). Between two certified windows one sample changes G by
+a aᵀ - b bᵀ, so by Weyl each λ_i moves by at most ‖a‖² + ‖b‖²; carrying certified values forward with
+that allowance (or with a first-order update u_iᵀ(a aᵀ - b bᵀ)u_i and a second-order remainder
+‖a aᵀ - b bᵀ‖²/gap) would skip the eigen-solve. It cannot hold the contract for even one sample on the
+benchmark's signals: ‖a‖² is 1.7e-2 λ_1 at W1 and 6e-3 λ_1 at W2/W3, while 1e-6 σ_1 on σ_r needs
+|Δλ_r| <= 2e-6 σ_1 σ_r, about 3e-7 λ_1 at W1 (σ_r ≈ 0.13 σ_1), and the gap λ_r - λ_{r+1} is 1.2e-2 λ_1 there,
+so even the remainder is larger than the allowance. Likewise the tracked subspace without an improvement
+step: one sample after an exact basis its residual certificate is 1.6e-3 (W1) and 1.7e-5 (W2) against
+the 1e-7 tolerance. So every hop-1 window keeps one certified solve: a sketched Rayleigh-Ritz step
+(tracked) or the dense Gram solve.
 
 Non-finite input: every window containing a NaN or inf sample is a row of NaN; the engine rebuilds its
 state from the data once the bad samples have left the window, so later windows are exact again.
@@ -215,6 +227,7 @@ class WindowSVD:
             self._ist[k.I_MODE] = 0
             self._ist[k.I_TRACK_RUN] = 0
             self._ist[k.I_UNTIL] = 0
+            self._ist[k.I_WARM] = -1
         else:
             self._tail = np.zeros((0, self.channels))
             self._last_u = None
