@@ -16,7 +16,11 @@ What is measured, in one process, single-threaded BLAS (``OPENBLAS_NUM_THREADS=1
 - ``rrd_mb_per_hour``: size of that .rrd scaled to one hour of recording (target: a few MB), and
   ``rrd_mb_per_hour_without_raw``: the same with the raw channels off (``raw_rate_hz=0``), which shows
   how much of it the raw display traces take;
-- ``identical``: the with-Rerun replay's summary equals the plain one (the sink does not change results).
+- ``identical``: the with-Rerun replay's summary equals the plain one (the sink does not change results);
+- ``hankel_sigma_share`` / ``logging_share``: a third run per round with a sink that records nothing
+  (``replay`` computes the data Hankel's σ of every window only when a sink records windows, so that run
+  costs the σ the Rerun panel shows, not its logging): the slowdown splits into that σ (null / plain - 1)
+  and the sink's own logging (with / null - 1), medians over the rounds.
 
 The recording is chain4 under ambient excitation at 100 Hz with a 5 % drop of k2 half-way (so alarms,
 their text logs and the isolation bars are part of the cost), the signature is the bundled
@@ -78,9 +82,22 @@ def _rerun_factory(path: Path, **sink_options):
             return RerunSink(mode="save", target=path, channels=recording.channels, rank=monitor.rank,
                              parameters=monitor.parameters, **sink_options)
         return sink_from_args(SimpleNamespace(rerun_save=str(path)), channels=recording.channels,
-                              rank=monitor.rank, parameters=monitor.parameters, live=False)
+                              rank=monitor.rank, hankel_rank=monitor.hankel_rank, parameters=monitor.parameters,
+                              live=False)
 
     return factory
+
+
+class _NullSink:
+    """A sink that records nothing: the replay then computes what a window-recording sink would get."""
+
+    def on_samples(self, t_ns, y) -> None: ...
+
+    def on_windows(self, batch) -> None: ...
+
+    def on_event(self, event) -> None: ...
+
+    def close(self, *args, **kwargs) -> None: ...
 
 
 def _timed(fn):
@@ -100,16 +117,20 @@ def measure(*, duration_s: float, repeat: int) -> dict:
         rrd = folder / "out.rrd"
         replay_file(rec, signature)  # warm-up: imports, numba caches, page cache
         replay_file(rec, signature, extra_sinks=[_rerun_factory(rrd)])
-        without, with_, ratios, cpu_ratios = [], [], [], []
+        without, with_, null, ratios, cpu_ratios, sigma_ratios, log_ratios = [], [], [], [], [], [], []
         plain = rerun = None
         for _ in range(repeat):
             t_a, c_a, plain = _timed(lambda: replay_file(rec, signature))
+            t_n, c_n, _ = _timed(lambda: replay_file(rec, signature, extra_sinks=[_NullSink()]))
             rrd.unlink(missing_ok=True)
             t_b, c_b, rerun = _timed(lambda: replay_file(rec, signature, extra_sinks=[_rerun_factory(rrd)]))
             without.append(t_a)
+            null.append(t_n)
             with_.append(t_b)
             ratios.append(t_b / t_a)
             cpu_ratios.append(c_b / c_a)
+            sigma_ratios.append(c_n / c_a)
+            log_ratios.append(c_b / c_n)
         size = rrd.stat().st_size
         no_raw = folder / "no-raw.rrd"
         replay_file(rec, signature, extra_sinks=[_rerun_factory(no_raw, raw_rate_hz=0.0)])
@@ -134,6 +155,9 @@ def measure(*, duration_s: float, repeat: int) -> dict:
             "slowdown": statistics.median(ratios) - 1.0,
             "slowdown_per_pair": [r - 1.0 for r in ratios],
             "cpu_slowdown": statistics.median(cpu_ratios) - 1.0,
+            "null_sink_s": null,
+            "hankel_sigma_share": statistics.median(sigma_ratios) - 1.0,
+            "logging_share": statistics.median(log_ratios) - 1.0,
             "target_slowdown": 0.20,
             "rrd_bytes": size,
             "rrd_mb_per_hour": size * per_hour,
@@ -171,11 +195,15 @@ def markdown(r: dict) -> str:
         "| | median s | runs (s) |",
         "|---|---:|---|",
         f"| replay | {r['without_median_s']:.2f} | {', '.join(f'{t:.2f}' for t in r['without_s'])} |",
+        f"| replay with a sink that records nothing | {statistics.median(r['null_sink_s']):.2f} | "
+        f"{', '.join(f'{t:.2f}' for t in r['null_sink_s'])} |",
         f"| replay --rerun-save | {r['with_median_s']:.2f} | {', '.join(f'{t:.2f}' for t in r['with_s'])} |",
         "",
         f"- slowdown (median of per-pair ratios): **{r['slowdown']:+.1%}** (target ≤ +{r['target_slowdown']:.0%}); "
         f"per pair: {', '.join(f'{s:+.1%}' for s in r['slowdown_per_pair'])}",
-        f"- CPU time (all threads, less sensitive to other load) slowdown: {r['cpu_slowdown']:+.1%}",
+        f"- CPU time (all threads, less sensitive to other load) slowdown: {r['cpu_slowdown']:+.1%}; split (CPU, "
+        f"medians of per-round ratios): the data Hankel's σ of every window, computed only when a sink records "
+        f"windows, {r['hankel_sigma_share']:+.1%}; the sink's own logging {r['logging_share']:+.1%}",
         f"- .rrd of one hour: **{r['rrd_mb_per_hour']:.2f} MB**, of which the raw channels' 10 Hz display traces "
         f"take {r['rrd_mb_per_hour'] - r['rrd_mb_per_hour_without_raw']:.2f} MB (σ, statistic, alarms and "
         f"isolation alone: {r['rrd_mb_per_hour_without_raw']:.2f} MB)",
