@@ -26,8 +26,9 @@ cannot be formed) until it passes or stops getting tighter. Windows that follow 
 take one before the first check.
 
 Dense windows. A window the tracker cannot certify (no gap below σ_r: noise clusters, more rank than
-modes, a dead channel) takes the eigenvalues of G itself (``_dense_window``: Householder + bisection of
-:mod:`svfdi_stream.engine._dense`, certified by Weyl's theorem with no gap condition); only if that bound
+modes, a dead channel) takes the eigenvalues of G itself (``_dense_window``: Householder + Sturm-count
+brackets of :mod:`svfdi_stream.engine._dense`, shrunk by Newton steps from the last window's values and
+certified by Weyl's theorem with no gap condition); only if that bound
 misses the tolerance (σ_i tiny against σ_1) the SVD of H. After a failure the kernel stays dense for
 BACKOFF0 windows, doubled while the tracker fails again soon after its restart (from the eigenvectors of
 a dense window), and it also goes dense when blocks of tracked windows cost more steps than a dense solve
