@@ -34,9 +34,10 @@ G = diag(Θ, C) + [[0, Bᵀ], [B, 0]], ‖B‖ <= ‖R‖_F. (2) Dense windows (
 when σ_r sits inside a cluster of noise singular values (noise-dominated data, more rank than modes, a
 dead channel) no subspace bound can pass, because λ_max(C) is itself of the size of λ_r. Those windows
 take the eigenvalues of the maintained n × n Gram instead of the SVD of the n × K matrix H: Householder
-tridiagonalisation (backward stable, ‖E‖ <= c n u ‖G‖_F) and bisection with Sturm counts, so by Weyl each
-λ̂_i is within δ = c n u ‖G‖_F + e_G of λ_i(H Hᵀ) whatever the gaps (e_G: the round-off of the sliding
-sums). The square root is harmless for the absolute contract: |√λ̂ - √λ| <= min(√δ, δ / (√λ̂ + √(λ̂ - δ))),
+tridiagonalisation (backward stable, ‖E‖ <= c n u ‖G‖_F) and brackets of width w counted by Sturm
+sequences (shrunk by bisection until each holds one eigenvalue, then by Newton steps on det(T - x I);
+the bound needs only the counted ends), so by Weyl each λ̂_i is within δ = c n u ‖G‖_F + 5 u ‖T‖ + w + e_G
+of λ_i(H Hᵀ) whatever the gaps (e_G: the round-off of the sliding sums). The square root is harmless for the absolute contract: |√λ̂ - √λ| <= min(√δ, δ / (√λ̂ + √(λ̂ - δ))),
 so σ_i near σ_1 carry an error of about δ / (2 σ_1), and even σ_i = 0 is within √δ; a Gram error
 δ <= 1e-12 σ_1² meets 1e-6 σ_1 for every i, and here δ is about 1e-13 λ_1 at n = 256. Only windows
 whose tiny σ_i (below a few 1e-6 σ_1) miss the tighter ``tol`` go to the SVD of H.
@@ -47,6 +48,17 @@ more steps than a dense solve costs (max(2, pL / 40)), switches to dense windows
 windows, doubled (up to 1024) while the tracker keeps failing soon after it is restarted. So on any data a
 window costs at most about one dense Gram eigen-solve plus the O((pL)²) per-sample Gram update: what a
 plain sliding Gram + ``eigvalsh`` costs, and on data with a gap far less.
+
+Deferred certificates (considered, not used). Between two certified windows one sample changes G by
+a aᵀ - b bᵀ, so by Weyl each λ_i moves by at most ‖a‖² + ‖b‖²; carrying certified values forward with
+that allowance (or with a first-order update u_iᵀ(a aᵀ - b bᵀ)u_i and a second-order remainder
+‖a aᵀ - b bᵀ‖²/gap) would skip the eigen-solve. It cannot hold the contract for even one sample on the
+benchmark's signals: ‖a‖² is 1.7e-2 λ_1 at W1 and 6e-3 λ_1 at W2/W3, while 1e-6 σ_1 on σ_r needs
+|Δλ_r| <= 2e-6 σ_1 σ_r, about 3e-7 λ_1 at W1 (σ_r ≈ 0.13 σ_1), and the gap λ_r - λ_{r+1} is 1.2e-2 λ_1 there,
+so even the remainder is larger than the allowance. Likewise the tracked subspace without an improvement
+step: one sample after an exact basis its residual certificate is 1.6e-3 (W1) and 1.7e-5 (W2) against
+the 1e-7 tolerance. So every hop-1 window keeps one certified solve: a sketched Rayleigh-Ritz step
+(tracked) or the dense Gram solve.
 
 Non-finite input: every window containing a NaN or inf sample is a row of NaN; the engine rebuilds its
 state from the data once the bad samples have left the window, so later windows are exact again.
@@ -170,6 +182,7 @@ class WindowSVD:
 
         self.channels, self.rows, self.cols, self.rank, self.hop = p, L, K, r, h
         self.method, self.vectors, self.guard = method, bool(vectors), g
+        self._fast = method == "fast"
         self.tol, self.refresh = float(tol), refresh
         self._n = p * L
         self._N = L + K - 1
@@ -214,6 +227,7 @@ class WindowSVD:
             self._ist[k.I_MODE] = 0
             self._ist[k.I_TRACK_RUN] = 0
             self._ist[k.I_UNTIL] = 0
+            self._ist[k.I_WARM] = -1
         else:
             self._tail = np.zeros((0, self.channels))
             self._last_u = None
@@ -261,20 +275,22 @@ class WindowSVD:
         if y.ndim != 2 or y.shape[1] != self.channels:
             raise DataError(f"block must have shape (n, {self.channels}), got {np.shape(block)}", field="block")
         n = y.shape[0]
-        out = np.empty((self._count_windows(n), self.rank))
+        seen = self._seen
+        if self.hop == 1 and seen >= self._N - 1:  # every sample ends a window (the per-window latency path)
+            n_win = n
+        else:
+            n_win = self._count_windows(n)
+        out = np.empty((n_win, self.rank))
         if n:
-            if self.method == "fast":
-                written = self._update_fast(y, out)
+            if self._fast:
+                written = self._kern.update_packed(y, self._cfg, self._ist, self._fst, self._buf, out, self.tol)
             else:
                 written = self._update_exact(y, out)
-            if written != out.shape[0]:  # pragma: no cover - internal consistency
+            if written != n_win:  # pragma: no cover - internal consistency
                 raise RuntimeError("window count mismatch")
-        self._seen += n
+        self._seen = seen + n
         self._samples += n
         return out
-
-    def _update_fast(self, y: np.ndarray, out: np.ndarray) -> int:
-        return self._kern.update_packed(y, self._cfg, self._ist, self._fst, self._buf, out, self.tol)
 
     def _update_exact(self, y: np.ndarray, out: np.ndarray) -> int:
         N, L, K, p, r = self._N, self.rows, self.cols, self.channels, self.rank
