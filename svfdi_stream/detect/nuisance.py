@@ -15,9 +15,12 @@ along its tangent at the nearest edge (a quadratic fitted on a range is not to b
 line is the mildest continuation). Each window's feature is corrected to the conditions of the nominal
 mean: x ← x - B (φ(c) - φ̄), and the columns of B join the nuisance directions N below: a condition
 outside the learned range then moves the feature mostly along directions the tests do not look at,
-whatever the fit would extrapolate to. This softens extrapolation, it does not make it safe: learned on
-6.4-8.8 °C only and used at 19-27 °C (chain4-other of benchmarks/environment.py), the fit alone gave 6
-false alarms in 6 h, with its directions rejected 4. The nominal data must span the conditions.
+whatever the fit would extrapolate to (``reject_conditions=False`` keeps them and trusts the fit: model-free
+on chain4 under the ±8 °C day of benchmarks/environment.py it found the spring drops no faster and raised 2
+false alarms in 6 h of a day 4 °C warmer than the learning day, against none). This softens
+extrapolation, it does not make it safe: learned on 6.4-8.8 °C only and used at 19-27 °C (chain4-other of
+benchmarks/environment.py), the fit alone gave 6 false alarms in 6 h, with its directions rejected 4. The
+nominal data must span the conditions.
 
 **Nuisance subspace** (with or without conditions; without them it carries the whole rejection): the
 directions N (d × r) along which the nominal features move *slowly*, i.e. beyond the window-to-window
