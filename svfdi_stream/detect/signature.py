@@ -20,8 +20,9 @@ Learning (:meth:`Signature.learn`) from one or more nominal segments (n_i × p a
 5. fault directions (model or labelled recordings), their detectability and isolability; for the subspace
    feature also modal directions (:mod:`svfdi_stream.detect.modal`, model-free);
 6. version 2: with fault directions (else the modal ones) the omnibus T² keeps a fifth of the false-alarm
-   budget and the accumulated GLR (:mod:`svfdi_stream.detect.accumulate`) the rest, calibrated on the
-   held-out windows and on surrogate nominal hours (:mod:`svfdi_stream.detect.calibration`); the per-window
+   budget and the accumulated GLR (:mod:`svfdi_stream.detect.accumulate`) the rest, both calibrated on the
+   held-out windows and on the same surrogate nominal hours (declustered peaks over threshold, an upper
+   confidence bound over resamples of the hours: :mod:`svfdi_stream.detect.calibration`); the per-window
    GLR and CUSUM of step 4 remain for ``test="window"`` and for signatures without any directions; the
    diagnostics say how long a 5 % drift (a 1 % frequency shift) would take to detect, and warn above 5 min.
 
@@ -45,7 +46,14 @@ from scipy import stats as _st
 from svfdi_stream.detect import signature_schema
 from svfdi_stream.detect.accumulate import power_diagnostics, whitening
 from svfdi_stream.detect.autoconfig import Config, auto_configure
-from svfdi_stream.detect.calibration import calibrate_accumulated, calibrate_threshold
+from svfdi_stream.detect.calibration import (
+    UPPER,
+    calibrate_accumulated,
+    calibrate_threshold,
+    memory_warning,
+    mode_memory,
+    surrogate_features,
+)
 from svfdi_stream.detect.comparator import Cusum, DirectionalCusum
 from svfdi_stream.detect.features import (
     Decimator,
@@ -337,12 +345,24 @@ class Signature:
                                       "method": "cross-fitted: two contiguous folds, statistics of each fold "
                                                 "under the mean and covariance fitted on the other",
                                       "tests": {}}
+        sur_x: list[np.ndarray] = []
+        if accumulated and not conditions:
+            # surrogates of the monitored channels alone would lose their relation to measured conditions
+            sur_x = surrogate_features(make_feature=make, segments=segs, hours=surrogate_hours, hop_s=cfg.hop_s,
+                                       rate_hz=cfg.rate_hz)
         for name in ("omnibus", "glr"):
             if name not in shares:
                 continue
-            info = calibrate_threshold(held[name], alarms_per_hour=shares[name] * false_alarms_per_hour,
-                                       windows_per_hour=windows_per_hour, run=run)
+            seqs = held[name]
+            if name == "omnibus" and sur_x:  # the omnibus T² also on the surrogate hours
+                seqs = seqs + [np.einsum("ij,jk,ik->i", x - mu, P, x - mu) for x in sur_x]
+            info = calibrate_threshold(seqs, alarms_per_hour=shares[name] * false_alarms_per_hour,
+                                       windows_per_hour=windows_per_hour, run=run,
+                                       upper=UPPER if name == "omnibus" and sur_x else None,
+                                       declustered=name == "omnibus" and bool(sur_x))
             info["share"] = shares[name]
+            if name == "omnibus" and sur_x:
+                info["surrogate_hours"] = float(sum(len(x) for x in sur_x) * cfg.hop_s / 3600.0)
             thresholds["tests"][name] = info
         if accumulated:
             W = whitening(Jh, P, groups)
@@ -350,8 +370,7 @@ class Signature:
                 make_feature=make, segments=segs, nominal_w=[(f - mu) @ W for f in feats], held_out_w=held["w"],
                 mean=mu, W=W, groups=groups, hop_s=cfg.hop_s, rate_hz=cfg.rate_hz,
                 alarms_per_hour=shares["accumulated"] * false_alarms_per_hour, run=run,
-                # surrogates of the monitored channels alone would lose their relation to measured conditions
-                surrogate_hours=0.0 if conditions else surrogate_hours,
+                surrogate_hours=0.0, surrogate_x=sur_x,
                 basis="directions" if directions is not None else "modal")
             info.update(share=shares["accumulated"], basis="directions" if directions is not None else "modal")
             thresholds["tests"]["accumulated"] = info
@@ -397,6 +416,13 @@ class Signature:
             diagnostics["isolability"] = isolability(directions, P)
         if accumulated:
             diagnostics.update(power_diagnostics(cfg, thresholds["tests"]["accumulated"], W, directions, modal))
+        if modal is not None:  # how few independent pieces of the slowest mode the nominal data hold
+            memory = mode_memory(modal.frequency_hz, modal.damping_ratio,
+                                 sum(s.shape[0] for s in segs) / cfg.rate_hz)
+            diagnostics["calibration"] = {"slowest_mode": memory}
+            warning = memory_warning(memory)
+            if warning:
+                diagnostics.setdefault("power", {"warnings": []}).setdefault("warnings", []).append(warning)
         from svfdi_stream import __version__
 
         stats = {"mean": mu.tolist(), "covariance": C.tolist(), "shrinkage": lam, "windows": int(n),
