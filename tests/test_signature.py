@@ -46,7 +46,12 @@ def test_learned_signature_contents(sig, nominal):
     assert sig.modal is not None and set(t["tests"]) == {"omnibus", "accumulated"}
     acc = t["tests"]["accumulated"]
     assert acc["surrogate_hours"] >= 7 and 0 < acc["held_out_hours"] <= 0.5  # of 0.5 h nominal
-    assert t["tests"]["omnibus"]["held_out_windows"] <= sig.stats["windows"]
+    # the omnibus T² is calibrated on the held-out windows and on the accumulated test's surrogate hours
+    omni = t["tests"]["omnibus"]
+    assert omni["surrogate_hours"] == pytest.approx(acc["surrogate_hours"])
+    n_sur = round(omni["surrogate_hours"] * 3600.0 / sig.config.hop_s)
+    assert 0 < omni["held_out_windows"] - n_sur <= sig.stats["windows"]
+    assert omni["tail"].startswith("generalised Pareto of cluster peaks") and "bootstrap" in omni
     for name in ("omnibus", "accumulated"):
         assert t["tests"][name]["threshold"] > 0
     assert sig.provenance["sources"][0]["sha256"] == "0" * 64

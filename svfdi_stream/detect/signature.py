@@ -374,8 +374,9 @@ class Signature:
                 basis="directions" if directions is not None else "modal")
             info.update(share=shares["accumulated"], basis="directions" if directions is not None else "modal")
             thresholds["tests"]["accumulated"] = info
-            thresholds["method"] += ("; the accumulated GLR also on surrogate nominal hours (phase-randomised, "
-                                     "with the nominal mean's error added)")
+            thresholds["method"] += ("; the accumulated GLR and the omnibus also on surrogate nominal hours (fresh "
+                                     "Gaussian realisations of the smoothed nominal spectrum, its error drawn anew; "
+                                     "declustered peaks over threshold, 90 % bound over resamples of the hours)")
         elif directions is not None:
             # two-sided CUSUM per direction on the standardised projections, scaled by their held-out spread
             zs = np.vstack(held["z"])
