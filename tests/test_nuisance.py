@@ -82,6 +82,27 @@ def test_condition_reference_removes_a_smooth_function_and_continues_linearly_be
     assert np.abs(bend).max() > 0.1
 
 
+def test_the_condition_directions_are_rejected_unless_asked_not_to():
+    rng = np.random.default_rng(3)
+    c = np.linspace(5, 25, 2000)[:, None]
+    X = (c - 15) / 6 * rng.standard_normal(8) + 0.01 * rng.standard_normal((2000, 8))
+    kw = dict(conditions=[c], names=("T",), run=1, hop_s=10.0, subspace=False)
+    on, off = NominalVariation.fit([X], **kw), NominalVariation.fit([X], reject_conditions=False, **kw)
+    assert on.rank == 2 and off.rank == 0 and off.active  # the reference still follows T
+    np.testing.assert_allclose(off.offset(c), on.offset(c))
+    again = NominalVariation.from_json(json.loads(json.dumps(off.to_json())), d=8)
+    assert not again.reject_conditions and again.rank == 0 and "rejected" not in again.describe()
+
+
+def test_poles_of_one_smeared_mode_are_one_mode():
+    from svfdi_stream.detect.modal import pole_groups
+
+    a, b = np.array([1.0, 0.5, -0.2]), np.array([0.1, -0.4, 1.0])
+    shapes = np.array([a, a * 1.01 + 0.01, b, a]) / np.linalg.norm([a, a, b, a], axis=1)[:, None]
+    # 0.60 and 0.61 Hz with one shape: one mode; 0.62 Hz with another shape: its own; 0.9 Hz: too far
+    assert pole_groups(np.array([0.60, 0.61, 0.62, 0.90]), shapes) == [[0, 1], [2], [3]]
+
+
 def test_condition_windows_stream_as_one_block():
     c = np.random.default_rng(4).standard_normal((1000, 2))
     ends = np.arange(99, 1000, 37)
@@ -196,7 +217,9 @@ def test_cli_learn_with_a_condition_channel_then_replay_ros2_arrays(tmp_path, ca
 
 @pytest.mark.parametrize("edit, field", [(lambda nv: nv.update(conditions=["X"]), "nominal_variation.conditions"),
                                          (lambda nv: nv.update(N=[[1.0]]), "nominal_variation.N"),
-                                         (lambda nv: nv.update(spread=[0.0]), "nominal_variation.spread")])
+                                         (lambda nv: nv.update(spread=[0.0]), "nominal_variation.spread"),
+                                         (lambda nv: nv.update(reject_conditions="yes"),
+                                          "nominal_variation.reject_conditions")])
 def test_a_damaged_nominal_variation_block_is_named_on_load(cycle, tmp_path, edit, field):
     from svfdi_stream.errors import SignatureError
 

@@ -26,8 +26,9 @@ cannot be formed) until it passes or stops getting tighter. Windows that follow 
 take one before the first check.
 
 Dense windows. A window the tracker cannot certify (no gap below σ_r: noise clusters, more rank than
-modes, a dead channel) takes the eigenvalues of G itself (``_dense_window``: Householder + bisection of
-:mod:`svfdi_stream.engine._dense`, certified by Weyl's theorem with no gap condition); only if that bound
+modes, a dead channel) takes the eigenvalues of G itself (``_dense_window``: Householder + Sturm-count
+brackets of :mod:`svfdi_stream.engine._dense`, shrunk by Newton steps from the last window's values and
+certified by Weyl's theorem with no gap condition); only if that bound
 misses the tolerance (σ_i tiny against σ_1) the SVD of H. After a failure the kernel stays dense for
 BACKOFF0 windows, doubled while the tracker fails again soon after its restart (from the eigenvectors of
 a dense window), and it also goes dense when blocks of tracked windows cost more steps than a dense solve
@@ -43,7 +44,7 @@ from numba import njit
 
 from svfdi_stream.config import JIT
 from svfdi_stream.engine._dense import WV_PER_K, WV_PER_N, gram_top, gram_top_vectors, sigma_error
-from svfdi_stream.engine._small import orth_cols
+from svfdi_stream.engine._small import orth_against, orth_cols
 
 EPS = 2.220446049250313e-16
 LAZY_HOP = 8  # from this hop on, Z = G Q is recomputed per window instead of slid per sample
@@ -69,7 +70,8 @@ I_DENSE = 16  # windows computed by the dense Gram eigen-solve
 I_SVD = 17  # windows computed by the SVD of H (the dense bound did not meet the tolerance)
 I_BLK_WIN = 18  # tracked windows in the current block of COST_BLOCK (their cost against a dense solve)
 I_BLK_STEPS = 19  # improvement steps those windows took
-N_ISTATE = 20
+I_WARM = 20  # theta[:r] approximates the eigenvalues of G of the window that ended at this sample (-1: none)
+N_ISTATE = 21
 BACKOFF0 = 8  # first dense stretch; doubled up to BACKOFF_MAX while retries fail within TRACK_OK windows
 BACKOFF_MAX = 1024
 TRACK_OK = 64
@@ -210,9 +212,10 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
     directions carry most of it. The only O(n²) work is G W (n² k); the m best Ritz vectors of the
     (m + k)-space become the new Q, with Z = G Q, A = diag(θ) and S = Zᵀ Z carried along exactly: one step of
     block Lanczos restarted at m vectors, far faster convergence than orthogonal iteration for the same
-    product. W is orthogonalised against U twice before its QR (once more around a second QR when that is
-    not enough); returns False (state untouched) when W is still not orthogonal to U to round-off, so that
-    the caller uses plain orthogonal iteration instead.
+    product. W comes from Gram-Schmidt twice against U and its own earlier columns (``_small.orth_against``,
+    no LAPACK QR: its work-space query and copies cost more than the arithmetic of an n × 2 block); returns
+    False (state untouched) when W is not orthonormal and orthogonal to U to round-off, so that the caller
+    uses plain orthogonal iteration instead.
     """
     n, m = Q.shape
     if ritz:
@@ -232,24 +235,9 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
     else:
         R = GU - np.dot(U, T11)
     k = R.shape[1]
-    R -= np.dot(U, np.dot(U.T, R))
-    R -= np.dot(U, np.dot(U.T, R))
-    for j in range(k):  # unit columns: the QR then sees the directions, not the (very unequal) residual sizes
-        nr = 0.0
-        for i in range(n):
-            nr += R[i, j] * R[i, j]
-        nr = np.sqrt(nr)
-        if nr > 0.0:
-            for i in range(n):
-                R[i, j] /= nr
-    W, _r = np.linalg.qr(R)
-    W = np.ascontiguousarray(W)
-    if np.max(np.abs(np.dot(U.T, W))) > 1e3 * EPS:
-        W -= np.dot(U, np.dot(U.T, W))
-        W, _r = np.linalg.qr(W)
-        W = np.ascontiguousarray(W)
-        if np.max(np.abs(np.dot(U.T, W))) > 1e3 * EPS:
-            return False
+    W = np.empty((n, k))
+    if not orth_against(U, R, W):
+        return False
     GW = np.dot(G, W)
     mk = m + k
     T = np.empty((mk, mk))
@@ -415,7 +403,7 @@ def _go_dense(ist, longer):
 
 
 @njit(**JIT)
-def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig):
+def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig, warm):
     """σ_1..σ_r of the window from the dense eigen-solve of the maintained G (``_dense``), into sig.
 
     Every value is certified by the gap-free bound of ``_dense`` (δ plus ``e_g``, the round-off of G):
@@ -428,7 +416,7 @@ def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig):
     if vec:
         delta = gram_top_vectors(G, m, fro_g, lam, Q) + e_g
     else:  # only the r wanted values: bisection costs per value
-        delta = gram_top(G, r, fro_g, Wd, wv, cnt, lam) + e_g
+        delta = gram_top(G, r, fro_g, Wd, wv, cnt, lam, warm) + e_g
     s1 = np.sqrt(max(lam[0] - delta, 0.0))  # σ_1 is at least this
     if not (s1 > 0.0 and delta < np.inf):
         return False
@@ -518,6 +506,7 @@ def update_kernel(
     wv = np.empty(WV_PER_N * n + WV_PER_K * m)  # work space of the dense eigen-solve
     cnt = np.empty(m, dtype=np.int64)
     lam = np.empty(m)
+    warm = np.empty(r)
     # large hops: sliding Z, A, S costs ~4 n m flops per sample, more than one BLAS product G Q per window
     lazy = hop >= LAZY_HOP
     steps_dense = n / 80.0 if lazy else n / 40.0
@@ -739,6 +728,7 @@ def update_kernel(
                     fst[F_MASS_Z] = 0.0
             ist[I_STEPPED] = ist[I_STEPPED] + 1 if stepped else 0
         if done:
+            ist[I_WARM] = t
             for i in range(r):
                 sig[i] = np.sqrt(max(theta[i], 0.0))
             ist[I_TRACK_RUN] += 1
@@ -759,11 +749,16 @@ def update_kernel(
             if not have_g:
                 _gram_at(hist, s, p, L, G, ist, t)
             e_g = 2.0 * EPS * fst[F_MASS_G] + 2.0 * n * EPS * np.sqrt(max(fro2, 0.0))
-            ok = _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig)
+            # the brackets start from this window's Ritz values (the tracker just failed here) or the last
+            # window's values (G moved by h rank-2 terms since): a speed-up only, the counts certify
+            nw = r if tracking or ist[I_WARM] == t - hop else 0
+            for i in range(nw):
+                warm[i] = theta[i]
+            ok = _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig, warm[:nw])
             if not ok and fst[F_MASS_G] > 0.0:  # maybe the round-off of the sliding sums: rebuild and retry
                 tr_g, fro2 = _rebuild_window(ring, Nr, t, s, p, L, K, hist, nrm, G, ist, fst)
                 e_g = 2.0 * n * EPS * np.sqrt(max(fro2, 0.0))
-                ok = _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig)
+                ok = _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig, warm[:nw])
             ist[I_FALLBACKS] += 1
             if ok:
                 ist[I_DENSE] += 1
@@ -786,6 +781,9 @@ def update_kernel(
                 V[:, :] = 0.0  # (Q holds G's eigenvectors when want_vec)
                 for i in range(m):
                     V[i, i] = 1.0
+                for i in range(r):  # the next dense window's starting points
+                    theta[i] = lam[i]
+            ist[I_WARM] = t if ok or restart else -1
         out[n_out, :] = sig
         n_out += 1
         ist[I_WINDOWS] += 1
