@@ -81,14 +81,30 @@ def test_learn_warns_with_numbers_when_a_change_would_be_slow(modal_sig):
 
 
 def test_realised_false_alarm_rate_is_within_a_factor_two_of_the_target():
+    """The fitted tail gives the target rate within a factor two at its point estimate; the threshold the
+    signature uses, an upper confidence bound of it (calibration.py), can only give fewer alarms."""
+    import copy
+
     nom = simulate(PLANT, duration_s=3600, seed=41)
     sig = Signature.learn(nom.y, rate_hz=100.0, channels=nom.channels, false_alarms_per_hour=2.0,
                           surrogate_hours=6)
     fresh = simulate(PLANT, duration_s=8 * 3600, seed=42)
-    mon = Monitor(sig)
-    mon.update(fresh.y, fresh.t_ns)
-    alarms = len(mon.summary(0)["alarms"])
-    assert 8 <= alarms <= 32, alarms  # 16 expected in 8 h
+
+    def alarms(signature) -> int:
+        mon = Monitor(signature)
+        mon.update(fresh.y, fresh.t_ns)
+        return len(mon.summary(0)["alarms"])
+
+    point = copy.copy(sig)
+    point.thresholds = copy.deepcopy(sig.thresholds)
+    bounded = [t for t in point.thresholds["tests"].values() if "point_estimate" in t]
+    assert bounded, "no test's threshold is an upper bound"
+    for t in bounded:
+        assert t["threshold"] >= t["point_estimate"]
+        t["threshold"] = t["point_estimate"]
+    at_point, used = alarms(point), alarms(sig)
+    assert 8 <= at_point <= 32, at_point  # 16 expected in 8 h
+    assert used <= at_point, (used, at_point)
 
 
 def test_rank_modes_keeps_its_normal_equations_per_precision():
