@@ -144,7 +144,7 @@ def _window_is_zero(ring, Nr, t, p, N):
 def _gram_at(hist, s, p, L, G, ist, t):
     """Make G the Gram of the window ending at t (assembled from the lag products unless it already is).
 
-    While G is in use at every sample it is kept by its rank-2 changes instead (see ``update_kernel``); their
+    While G is in use at every sample it is kept by its rank-2 changes instead (see ``update_packed``); their
     round-off is of the same size as that of the lag products, which ``F_MASS_G`` already counts.
     """
     if ist[I_G_T] != t:
@@ -203,11 +203,13 @@ def _ritz(A, theta, V):
 
 
 @njit(**JIT)
-def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
+def _expand_step(G, U, GU, T11, SU, Q, Z, A, S, theta, V, Om, sketch):
     """One block Rayleigh-Ritz step on span[U, W], W = orth(residuals G U - U (Uᵀ G U)).
 
-    U = Q V (the Ritz vectors) when ``ritz``, else U = Q; G U, Uᵀ G U and (G U)ᵀ G U follow from Z, A, S
-    without touching G. k = m, or with ``sketch`` W only spans R Ω (Ω is m × k, k < m): the residual of a
+    U (n × m, orthonormal) is Q itself or the Ritz vectors Q V, given with G U, T11 = Uᵀ G U and
+    SU = (G U)ᵀ G U, which the caller takes from Z, A, S (or Z V, diag(θ), Vᵀ S V) without touching G; they are
+    passed in rather than chosen by a flag because a constant flag at the two call sites would compile this
+    step twice. k = m, or with ``sketch`` W only spans R Ω (Ω is m × k, k < m): the residual of a
     window that moved by h samples has rank about 2h (each sample changes G by a aᵀ - b bᵀ), so a few
     directions carry most of it. The only O(n²) work is G W (n² k); the m best Ritz vectors of the
     (m + k)-space become the new Q, with Z = G Q, A = diag(θ) and S = Zᵀ Z carried along exactly: one step of
@@ -218,18 +220,6 @@ def _expand_step(G, Q, Z, A, S, theta, V, ritz, Om, sketch):
     uses plain orthogonal iteration instead.
     """
     n, m = Q.shape
-    if ritz:
-        U = np.dot(Q, V)
-        GU = np.dot(Z, V)
-        T11 = np.zeros((m, m))
-        for j in range(m):
-            T11[j, j] = theta[j]
-        SU = np.dot(V.T, np.dot(S, V))
-    else:
-        U = Q.copy()
-        GU = Z.copy()
-        T11 = 0.5 * (A + A.T)
-        SU = S.copy()
     if sketch:
         R = np.dot(GU, Om) - np.dot(U, np.dot(T11, Om))
     else:
@@ -471,23 +461,21 @@ def views(buf, cfg):
 
 @njit(**JIT)
 def update_packed(y, cfg, ist, fst, buf, out, tol):
-    """``update_kernel`` on the packed state (cfg ints, one float buffer): what ``WindowSVD`` calls."""
-    ring, hist, nrm, G, Q, Z, A, S, theta, V, Wd = views(buf, cfg)
-    return update_kernel(
-        y, ring, cfg[C_NR], cfg[C_P], cfg[C_L], cfg[C_K], cfg[C_R], cfg[C_HOP], cfg[C_REFRESH], tol,
-        cfg[C_MAXIT], cfg[C_VEC] == 1, ist, fst, hist, nrm, G, Q, Z, A, S, theta, V, Wd, out,
-    )  # fmt: skip
-
-
-@njit(**JIT)
-def update_kernel(
-    y, ring, Nr, p, L, K, r, hop, refresh, tol, max_iter, want_vec,
-    ist, fst, hist, nrm, G, Q, Z, A, S, theta, V, Wd, out,
-):  # fmt: skip
     """Consume the samples y (n_new × p); write one row of σ_1..σ_r per completed window into out.
 
-    Returns the number of windows written.
+    The state is packed (``cfg`` ints, one float buffer ``buf``, see ``views``; a few array arguments
+    dispatch much faster than many): what ``WindowSVD`` calls. Returns the number of windows written.
     """
+    ring, hist, nrm, G, Q, Z, A, S, theta, V, Wd = views(buf, cfg)
+    Nr = cfg[C_NR]
+    p = cfg[C_P]
+    L = cfg[C_L]
+    K = cfg[C_K]
+    r = cfg[C_R]
+    hop = cfg[C_HOP]
+    refresh = cfg[C_REFRESH]
+    max_iter = cfg[C_MAXIT]
+    want_vec = cfg[C_VEC] == 1
     N = L + K - 1
     n = p * L
     m = Q.shape[1]
@@ -690,7 +678,7 @@ def update_kernel(
                             Om[i, 1] = beta[i]
                         for c in range(c0, Om.shape[1]):
                             Om[i, c] = np.cos(0.7548776662466927 * (i + 1) * (c + 1) + 0.5698402909980532 * c)
-                if _expand_step(G, Q, Z, A, S, theta, V, False, Om, sketch):
+                if _expand_step(G, Q.copy(), Z.copy(), 0.5 * (A + A.T), S.copy(), Q, Z, A, S, theta, V, Om, sketch):
                     ist[I_ITERS] += 1
                     fresh = True
                     stepped = True
@@ -713,8 +701,9 @@ def update_kernel(
                     _refresh_products(G, Q, Z, A, S)
                     fst[F_MASS_Z] = 0.0
                 elif n >= 2 * m and _expand_step(
-                    G, Q, Z, A, S, theta, V, True, Om2, sketch2 and _worst(S, theta, V, Om2)
-                ):
+                    G, np.dot(Q, V), np.dot(Z, V), np.diag(theta), np.dot(V.T, np.dot(S, V)),
+                    Q, Z, A, S, theta, V, Om2, sketch2 and _worst(S, theta, V, Om2),
+                ):  # (from the Ritz vectors)
                     # Z = G Q still carries the round-off of its sliding updates: F_MASS_Z stays
                     ist[I_ITERS] += 1
                     fresh = True
