@@ -28,7 +28,8 @@ import numpy as np
 from svfdi_stream.errors import ConfigError
 from svfdi_stream.results import Hypothesis
 
-__all__ = ["Directions", "extract", "labelled_directions", "model_directions", "rank_parameters",
+__all__ = ["Directions", "extract", "hypotheses", "labelled_directions", "model_directions", "parameter_scores",
+           "rank_parameters",
            "isolability", "detectability"]
 
 
@@ -139,16 +140,27 @@ def _projections(directions: Directions, precision: np.ndarray) -> tuple[np.ndar
     return cached[1], cached[2]
 
 
-def rank_parameters(directions: Directions, precision: np.ndarray, deviation: np.ndarray) -> tuple[Hypothesis, ...]:
-    """Hypotheses best first for a pooled ``deviation`` (dp,), in the pooled feature space."""
+def parameter_scores(directions: Directions, precision: np.ndarray, deviation: np.ndarray,
+                     total: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Score and drift of every parameter (in ``directions.parameters`` order) for a pooled ``deviation``:
+    the numbers behind :func:`rank_parameters` (``total``: ``deviation`` ᵀ P ``deviation`` when known)."""
     PJ, info = _projections(directions, precision)
     a = deviation @ PJ
-    total = float(deviation @ precision @ deviation)
-    score = a * a / (info * max(total, 1e-300))
-    drift = a / info
-    order = np.argsort(-score, kind="stable")
-    names = directions.parameters
-    return tuple(Hypothesis(names[j], float(score[j]), float(drift[j])) for j in order)
+    if total is None:
+        total = float(deviation @ precision @ deviation)
+    return a * a / (info * max(total, 1e-300)), a / info
+
+
+def hypotheses(names: tuple[str, ...], score: np.ndarray, drift: np.ndarray) -> tuple[Hypothesis, ...]:
+    """The hypotheses of :func:`parameter_scores`, best first."""
+    order = np.argsort(-score, kind="stable").tolist()
+    sc, dr = score.tolist(), drift.tolist()
+    return tuple(Hypothesis(names[j], sc[j], dr[j]) for j in order)
+
+
+def rank_parameters(directions: Directions, precision: np.ndarray, deviation: np.ndarray) -> tuple[Hypothesis, ...]:
+    """Hypotheses best first for a pooled ``deviation`` (dp,), in the pooled feature space."""
+    return hypotheses(directions.parameters, *parameter_scores(directions, precision, deviation))
 
 
 def isolability(directions: Directions, precision: np.ndarray) -> dict:

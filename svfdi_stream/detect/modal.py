@@ -43,7 +43,7 @@ import numpy as np
 from svfdi_stream.errors import DataError, SvfdiError
 from svfdi_stream.results import ModeShift
 
-__all__ = ["ModalDirections", "modal_directions", "modal_groups", "rank_modes", "KINDS"]
+__all__ = ["ModalDirections", "modal_directions", "modal_groups", "mode_fit", "mode_list", "rank_modes", "KINDS"]
 
 KINDS = ("frequency", "damping")
 STEPS = {"frequency": 0.005, "damping": 0.05, "shape": 0.02}
@@ -292,12 +292,25 @@ def rank_modes(modal: ModalDirections, precision: np.ndarray, deviation: np.ndar
     """Per mode the frequency / damping shift of the joint fit (over every column, shapes included) and the
     share of the deviation its frequency and damping columns explain (the moved modes, not the turned
     ones), best first."""
+    return mode_list(modal, *mode_fit(modal, precision, deviation), covered)
+
+
+def mode_fit(modal: ModalDirections, precision: np.ndarray, deviation: np.ndarray,
+             total: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The numbers behind :func:`rank_modes`: per mode its (frequency, damping) coefficients of the joint
+    fit, (modes, 2), and its share of the deviation (``total``: ``deviation`` ᵀ P ``deviation`` when known)."""
     fit, blocks, cols = _normal_equations(modal, precision)
     theta = fit @ deviation
-    total = max(float(deviation @ precision @ deviation), 1e-300)
+    if total is None:
+        total = float(deviation @ precision @ deviation)
     th = theta[cols]  # (modes, k)
-    share = np.clip(np.einsum("mi,mij,mj->m", th, blocks, th) / total, 0.0, 1.0)
-    order = np.argsort(-share, kind="stable")
-    f = modal.frequency_hz
-    return tuple(ModeShift(int(i) + 1, float(f[i]), float(th[i, 0] / covered), float(th[i, 1] / covered),
-                           float(share[i])) for i in order)
+    return th, np.clip(np.einsum("mi,mij,mj->m", th, blocks, th) / max(total, 1e-300), 0.0, 1.0)
+
+
+def mode_list(modal: ModalDirections, th: np.ndarray, share: np.ndarray, covered: float = 1.0
+              ) -> tuple[ModeShift, ...]:
+    """The mode shifts of :func:`mode_fit`, best first."""
+    order = np.argsort(-share, kind="stable").tolist()
+    f, sh = modal.frequency_hz.tolist(), share.tolist()
+    tf, td = (th[:, 0] / covered).tolist(), (th[:, 1] / covered).tolist()
+    return tuple(ModeShift(i + 1, f[i], tf[i], td[i], sh[i]) for i in order)

@@ -34,8 +34,8 @@ import numpy as np
 
 from svfdi_stream.detect.accumulate import AccumulatedGLR, whitening
 from svfdi_stream.detect.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus
-from svfdi_stream.detect.isolation import rank_parameters
-from svfdi_stream.detect.modal import rank_modes
+from svfdi_stream.detect.isolation import hypotheses, parameter_scores
+from svfdi_stream.detect.modal import mode_fit, mode_list
 from svfdi_stream.detect.nuisance import ConditionWindows
 from svfdi_stream.engine.ring import RingBuffer
 from svfdi_stream.errors import DataError, SvfdiError
@@ -55,21 +55,57 @@ class MonitorUpdate:
     events: list[AlarmEvent] = field(default_factory=list)
 
 
+class _Ranking:
+    """One isolation's numbers (parameter scores and drifts, the modes' fit and shares, the share nominal
+    variation explains); its hypotheses and mode shifts are built when first read: a raised alarm re-ranks
+    on every window, and of those rankings only the last one of each alarm is ever reported."""
+
+    __slots__ = ("_names", "_score", "_drift", "_share", "_modal", "_th", "_mshare", "_covered", "_hyp", "_modes")
+
+    def __init__(self, names=(), score=None, drift=None, share=None, modal=None, th=None, mshare=None,
+                 covered=1.0) -> None:
+        self._names, self._score, self._drift, self._share = names, score, drift, share
+        self._modal, self._th, self._mshare, self._covered = modal, th, mshare, covered
+        self._hyp: tuple[Hypothesis, ...] | None = None
+        self._modes: tuple[ModeShift, ...] | None = None
+
+    @property
+    def hypotheses(self) -> tuple[Hypothesis, ...]:
+        if self._hyp is None:
+            out = () if self._score is None else hypotheses(self._names, self._score, self._drift)
+            if self._share is not None and self._share > 0.5:
+                out = (Hypothesis(NOMINAL, self._share, 0.0), *out)
+            self._hyp = out
+        return self._hyp
+
+    @property
+    def modes(self) -> tuple[ModeShift, ...]:
+        if self._modes is None:
+            self._modes = () if self._th is None else mode_list(self._modal, self._th, self._mshare, self._covered)
+        return self._modes
+
+
+_NO_RANKING = _Ranking()
+
+
 @dataclass
 class _Alarm:
     raised_ns: int
     onset_ns: int | None
     statistic: float
-    at_raise: tuple[Hypothesis, ...]
-    latest: tuple[Hypothesis, ...]
+    first: _Ranking  # at the raise
+    last: _Ranking  # the latest window's
     cleared_ns: int | None = None
     peak: float = 0.0
     channels_at_raise: list = field(default_factory=list)
     channels: list = field(default_factory=list)
     nominal_share: float | None = None
     nominal_share_at_raise: float | None = None
-    modes_at_raise: tuple[ModeShift, ...] = ()
-    modes: tuple[ModeShift, ...] = ()
+
+    at_raise = property(lambda self: self.first.hypotheses)
+    latest = property(lambda self: self.last.hypotheses)
+    modes_at_raise = property(lambda self: self.first.modes)
+    modes = property(lambda self: self.last.modes)
 
 
 class Monitor:
@@ -127,6 +163,9 @@ class Monitor:
                                     cap=c.get("cap"))
             self._h_cusum = float(c["threshold"])
         self._state = AlarmState(raise_windows=raise_windows, clear_windows=clear_windows, clear_ratio=clear_ratio)
+        # per signature parameter, its column in the directions (-1: none), for the per-window scores
+        names = () if self._dirs is None else tuple(self._dirs.parameters)
+        self._score_cols = np.array([names.index(p) if p in names else -1 for p in signature.parameters], np.int64)
         self._pooled0 = np.asarray(signature.stats.get("pooled_nominal", np.zeros(mean.shape)), float)
         self._window = 0
         self._nan_windows = 0
@@ -272,13 +311,13 @@ class Monitor:
             if self._hist is None:
                 self._hist = RingBuffer(channels=row.size, capacity=self._history + 1)
                 self._pool_dim = pools.shape[1]
-            self._hist.push(self._cum[None], t_end[i:i + 1])
-            hist = self._hist.times(min(self._hist.total, self._history))
+            self._hist.append(self._cum, t)
+            kept = min(self._hist.total, self._history)  # windows whose end times the onset may be
             if self._acc is not None:
                 c = float(acc[i])
                 # onset: the end of the last window before the winning accumulation length
                 back = int(lengths[i])
-                self._reset_t = None if back >= len(hist) else int(hist[-1 - back])
+                self._reset_t = None if back >= kept else int(self._hist.times(back + 1)[0])
                 ratio[i] = max(ratio[i], c)
                 sustained = c >= 1.0
             elif z is not None:
@@ -286,7 +325,7 @@ class Monitor:
                 c = dc.step(z[i])
                 # onset: the end of the last window at which the largest sum was zero
                 back = dc.count - 1 - int(dc.reset_window[dc.argmax])
-                self._reset_t = None if back >= len(hist) else int(hist[-1 - back])
+                self._reset_t = None if back >= kept else int(self._hist.times(back + 1)[0])
             else:
                 c = self._cusum.step(float(primary[i]))
                 if c == 0.0:
@@ -298,16 +337,16 @@ class Monitor:
             kind = self._state.step(float(ratio[i]), sustained=sustained)
             if kind == "raised":
                 onset = self._reset_t if self._reset_t is not None and self._reset_t < t else None
-                iso, modes = self._isolate(onset, t)
-                self._open = _Alarm(t, onset, float(ratio[i]), iso, iso, peak=float(ratio[i]),
-                                    nominal_share=self._last_share, nominal_share_at_raise=self._last_share,
-                                    modes_at_raise=modes, modes=modes)
+                rk = self._isolate(onset, t)
+                self._open = _Alarm(t, onset, float(ratio[i]), rk, rk, peak=float(ratio[i]),
+                                    nominal_share=self._last_share, nominal_share_at_raise=self._last_share)
                 self._open.channels_at_raise = self._open.channels = self._moved_channels(onset)
                 self._alarms.append(self._open)
-                events.append(AlarmEvent("raised", t, int(index[i]), float(ratio[i]), 1.0, onset, iso, modes))
+                events.append(AlarmEvent("raised", t, int(index[i]), float(ratio[i]), 1.0, onset, rk.hypotheses,
+                                         rk.modes))
             elif self._open is not None:
                 self._open.peak = max(self._open.peak, float(ratio[i]))
-                self._open.latest, self._open.modes = self._isolate(self._open.onset_ns, t)
+                self._open.last = self._isolate(self._open.onset_ns, t)
                 self._open.channels = self._moved_channels(self._open.onset_ns)
                 self._open.nominal_share = self._last_share
                 if kind == "cleared":
@@ -317,8 +356,8 @@ class Monitor:
                     self._open = None
             alarm[i] = self._state.active
             if scores is not None and self._open is not None:
-                by = {h.parameter: h.score for h in self._open.latest}
-                scores[i] = [by.get(p, 0.0) for p in self.parameters]
+                sc = self._open.last._score
+                scores[i] = 0.0 if sc is None else np.where(self._score_cols >= 0, sc[self._score_cols], 0.0)
         self._window += n
         self.last_ratios = per_test
         batch = WindowBatch(t_ns=t_end.astype(np.int64), index=index, sigma=self._feature.sigma.copy(),
@@ -352,11 +391,11 @@ class Monitor:
             return []
         return rank(self._pool_since(onset_ns)[0][:self._pool_dim], self.signature.monitored)
 
-    def _isolate(self, onset_ns: int | None, t_ns: int) -> tuple[tuple[Hypothesis, ...], tuple[ModeShift, ...]]:
+    def _isolate(self, onset_ns: int | None, t_ns: int) -> _Ranking:
         """Rank parameters and modes on the pool vectors of the windows since the onset."""
         self._last_share = None
         if self._hist is None or (self._dirs is None and self._variation is None and self._modal is None):
-            return (), ()
+            return _NO_RANKING
         row, times, first, last, count = self._pool_since(onset_ns)
         dp = self._pool_dim
         pooled = self._feature.from_pooled(row[:dp]) - self._pooled0
@@ -378,13 +417,14 @@ class Monitor:
         P = self.signature.precision
         # the scores are scale-free and the drifts linear in the deviation: rank the deviation per unit cover
         pooled = pooled / covered
-        modes = () if self._modal is None else rank_modes(self._modal, P, pooled)
-        out: tuple[Hypothesis, ...] = ()
+        total = float(pooled @ P @ pooled)
+        th = share = score = drift = None
+        if self._modal is not None:
+            th, share = mode_fit(self._modal, P, pooled, total)
         if self._dirs is not None:
-            out = rank_parameters(self._dirs, P, pooled)
-        if self._last_share is not None and self._last_share > 0.5:
-            out = (Hypothesis(NOMINAL, self._last_share, 0.0), *out)
-        return out, modes
+            score, drift = parameter_scores(self._dirs, P, pooled, total)
+        return _Ranking(() if self._dirs is None else self._dirs.parameters, score, drift, self._last_share,
+                        self._modal, th, share)
 
     def finish(self) -> list[AlarmEvent]:
         """End of the stream: alarms still raised stay open (``cleared_s`` null); no new events."""

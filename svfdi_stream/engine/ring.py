@@ -88,8 +88,23 @@ class RingBuffer:
             if t.dtype.kind not in "iu":
                 raise DataError("t_ns must hold integer nanoseconds", field="t_ns")
             t = t.astype(np.int64, copy=False)
-        if n == 0:
-            return
+        if n:
+            self._write(y, t)
+
+    def append(self, row: np.ndarray, t_ns: int) -> None:
+        """Append one sample: ``row`` (p,) float64 and its time stamp, unchecked (for the package's own
+        per-window histories, where the checks of :meth:`push` cost more than the copy)."""
+        N = self.capacity
+        pos = self._total % N
+        self._data[pos] = row
+        self._data[pos + N] = row
+        self._t_ns[pos] = t_ns
+        self._t_ns[pos + N] = t_ns
+        self._total += 1
+
+    def _write(self, y: np.ndarray, t: np.ndarray) -> None:
+        """Copy n >= 1 samples (n, p) float64 with their int64 stamps (n,) into both halves."""
+        n = y.shape[0]
         N = self.capacity
         skip = max(0, n - N)  # samples that would be overwritten within this very block
         start = self._total + skip
