@@ -42,16 +42,19 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from svfdi_stream.detect.windowing import (
+    CHUNK,
     Decimator,
     Windowed,
     anti_alias_sos,
     positive_int,
+    samples,
 )
 from svfdi_stream.engine.lag_products import (
     lag_capacity,
     lag_history,
     projected_tilts,
     sliding_correlation_hankels,
+    subspace_block,
 )
 from svfdi_stream.engine.window_svd import WindowSVD
 from svfdi_stream.errors import ConfigError, DataError, SvfdiError
@@ -263,6 +266,8 @@ class SubspaceFeature(Windowed):
         # sliding lag products Q_ℓ(m), ℓ = 1..2L-1, at the last L + K + 1 positions (engine.lag_products)
         self._Qb = np.zeros((lag_capacity(self.rows, self.cols), 2 * self.rows - 1, channels, channels))
         self.refresh = max(4096, 4 * (self.rows + self.cols))
+        self._fast: tuple[np.ndarray, ...] | None = None  # work space of the one-call path (``update``)
+        self._no_stamps = np.empty(0, np.int64)
         super().__init__(channels=channels, decimate=decimate, hop=hop, mean=reference.mean, scale=reference.scale,
                          hankel_rows=self.rows, hankel_rank=self.rank)
 
@@ -270,6 +275,60 @@ class SubspaceFeature(Windowed):
     def dims(self) -> tuple[int, int, int]:
         r, m = self.rank, self.extra
         return m * r, (r + m) * r, r
+
+    FAST_WINDOWS = 32  # blocks that end at most this many windows run in one compiled call
+
+    def update(self, y: np.ndarray, t_ns: np.ndarray | None = None) -> np.ndarray:
+        """As :meth:`Windowed.update`; a block of at most one ring piece that ends at most ``FAST_WINDOWS``
+        windows (a live block) runs in one compiled call (:func:`~svfdi_stream.engine.lag_products.subspace_block`:
+        the same kernels in the same order, so the same windows to the bit)."""
+        y = samples(y, self.channels)
+        q = self._dec.factor
+        n_dec = y.shape[0] // q + 1
+        eng = None if self._hsig is None else self._hsig.engine
+        if n_dec > CHUNK or n_dec // self.hop + 1 > self.FAST_WINDOWS or (eng is not None and not eng._fast):
+            return super().update(y, t_ns)
+        timed = t_ns is not None
+        t = self._no_stamps
+        if timed:
+            t = np.ascontiguousarray(t_ns, np.int64)
+            if t.shape != (y.shape[0],):
+                raise DataError(f"t_ns must have shape ({y.shape[0]},), got {t.shape}", field="t_ns")
+        if self._fast is None:
+            self._fast = self._fast_buffers()
+        zb, lo, H, Z, T, tan, energy, bad, ends, end_t, hs = self._fast
+        dec, ring, ref = self._dec, self.ring, self.ref
+        hs_on = eng is not None
+        cfg, ist, fst, buf, tol = ((eng._cfg, eng._ist, eng._fst, eng._buf, eng.tol) if hs_on else
+                                   self._no_engine)
+        k, nw, got, got_hs = subspace_block(
+            y, t, timed, dec._sos, dec._zi, dec._zi_unit, q, dec._seen, dec._state, self._mean, self._scale, zb,
+            ring._data, ring._t_ns, ring._total, self.span, self._weights, self._Qb, self.rows, self.cols,
+            self.hop, self.refresh, lo, H, self._Lf, self._Rp, self.rank, float(ref.ridge), Z, T, tan, energy,
+            bad, ends, end_t, hs_on, cfg, ist, fst, buf, hs, tol)
+        if got != nw or got_hs != nw:  # the kernels and the windowing count windows alike
+            raise SvfdiError(f"internal error: the kernels gave {got} and {got_hs} windows where the ring holds "
+                             f"{nw} (a bug in svfdi-stream; please report it with the recording)")
+        dec._seen += y.shape[0]
+        ring._total += k
+        if hs_on:
+            eng._seen += k
+            eng._samples += k
+        r, m = self.rank, self.extra
+        self.energy, self.bad = energy[:nw].copy(), bad[:nw].copy()
+        self.end_index = ends[:nw] * q - 1
+        self.end_ns = end_t[:nw].copy() if timed else np.empty(0, np.int64)
+        self.pool = Z[:nw].reshape(nw, (r + m) * r).copy()
+        self.sigma = tan[:nw].copy()
+        self.hankel_sigma = hs[:nw].copy() if hs_on else np.empty((nw, 0))
+        return T[:nw].reshape(nw, m * r).copy()
+
+    def _fast_buffers(self) -> tuple[np.ndarray, ...]:
+        p, pL, r, m, nw = self.channels, self.channels * self.rows, self.rank, self.extra, self.FAST_WINDOWS
+        self._no_engine = (np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1), np.zeros(1), 1e-7)
+        return (np.empty((CHUNK + 1, p)), np.empty(nw, np.int64), np.empty((nw, pL, pL)), np.empty((nw, r + m, r)),
+                np.empty((nw, m, r)), np.empty((nw, r)), np.empty(nw), np.empty(nw, np.bool_),
+                np.empty(nw, np.int64), np.empty(nw, np.int64), np.empty((nw, max(self.hankel_rank, 1))))
 
     def _windows(self, x: np.ndarray, lo: np.ndarray, count: int, n_new: int
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

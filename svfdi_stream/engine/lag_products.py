@@ -17,6 +17,12 @@ independent of K. ``Q`` keeps the values at the last L + K + 1 positions in a ci
 round-off never accumulates over more than ``refresh + L + K`` terms. The rebuild times are counted in
 samples, so any split of the stream into blocks gives bit-identical windows.
 
+One call per block. ``subspace_block`` runs a whole small block of the subspace feature in one compiled
+call: decimation, standardisation, the ring's mirrored rows and stamps, the windows' energy scan, the
+lag products and correlation Hankels, the tilts and (optionally) the data Hankel's σ by the ``WindowSVD``
+kernel, in the order and with the kernels of the general path (so its windows are the same, bit for bit);
+a block of a 1 s hop then costs one dispatch instead of some sixty numpy and Python steps.
+
 Non-finite samples count as zero in the sums (so nothing is poisoned and they leave the sums exactly);
 the caller marks the windows that held one.
 
@@ -35,8 +41,10 @@ import numpy as np
 from numba import njit
 
 from svfdi_stream.config import JIT
+from svfdi_stream.engine._kernels import update_packed
 
-__all__ = ["lag_capacity", "lag_history", "projected_tilts", "sliding_correlation_hankels", "sos_decimate", "window_energy"]
+__all__ = ["lag_capacity", "lag_history", "projected_tilts", "sliding_correlation_hankels", "sos_decimate",
+           "subspace_block", "window_energy"]
 
 
 def lag_capacity(rows: int, cols: int) -> int:
@@ -309,3 +317,72 @@ def window_energy(x, lo, weights, energy, bad):
             acc += weights[j] * e
         bad[i] = b
         energy[i] = np.nan if b else np.sqrt(acc)
+
+
+@njit(**JIT)
+def subspace_block(y, t, timed, sos, zi, zi_unit, q, seen, dstate, mean, scale, z,
+                   ring, ring_t, total, W, weights, Qb, L, K, hop, refresh, lo, H,
+                   Lf, Rp, r, ridge, Z, T, tan, energy, bad, ends, end_t,
+                   hs_on, cfg, ist, fst, buf, hs, tol):
+    """One block of the subspace feature (``SubspaceFeature.update`` for at most one ring piece).
+
+    y : (n, p) input; t : (n,) int64 stamps, read when ``timed`` (else a decimated sample is stamped with
+    its input index). Decimator state: sos, zi, zi_unit, q, seen, dstate (see ``sos_decimate``); z
+    (n // q + 1, p) work space. Ring: mirrored rows ``ring`` (2 cap, p), ``ring_t`` (2 cap,), ``total``
+    samples pushed before; W the window span, ``weights`` the samples' Hankel multiplicities. Lag products
+    ``Qb`` and the kernels' outputs as in ``sliding_correlation_hankels`` and ``projected_tilts``; per window
+    ``energy``, ``bad``, ``ends`` (decimated count after the window's last sample) and ``end_t`` (its
+    stamp); with ``hs_on`` the ``WindowSVD`` kernel state (cfg, ist, fst, buf, tol) and ``hs`` its σ
+    over the window's energy. Bad windows get NaN in T, Z, tan and hs. Returns (decimated samples, windows,
+    windows of the lag-product kernel, windows of the σ kernel); the caller checks that the counts agree.
+    """
+    p = y.shape[1]
+    k = sos_decimate(y, sos, zi, zi_unit, q, seen, dstate, z)
+    first = (-(seen + 1)) % q
+    cap = ring.shape[0] // 2
+    for j in range(k):
+        pos = (total + j) % cap
+        idx = seen + first + q * j
+        stamp = t[idx - seen] if timed else idx
+        for a in range(p):
+            v = (z[j, a] - mean[a]) / scale[a]
+            z[j, a] = v
+            ring[pos, a] = v
+            ring[pos + cap, a] = v
+        ring_t[pos] = stamp
+        ring_t[pos + cap] = stamp
+    tot = total + k
+    if tot == 0:
+        return k, 0, 0, 0
+    held = min(tot, cap)
+    end = (tot - 1) % cap + cap + 1
+    x = ring[end - held:end]
+    xt = ring_t[end - held:end]
+    e = max(W, total + 1)
+    e += (-(e - W)) % hop
+    nw = 0
+    while e <= tot:
+        ends[nw] = e
+        lo[nw] = e - W - (tot - held)
+        nw += 1
+        e += hop
+    window_energy(x, lo[:nw], weights, energy, bad)
+    got = sliding_correlation_hankels(x, total, k, Qb, L, K, hop, refresh, H)
+    if got == nw and nw > 0:
+        projected_tilts(H, nw, Lf, Rp, r, ridge, Z, T, tan)
+    got_hs = nw
+    if hs_on:
+        got_hs = update_packed(z[:k], cfg, ist, fst, buf, hs, tol)
+    for i in range(nw):
+        end_t[i] = xt[lo[i] + W - 1]
+        if hs_on and got_hs == nw:
+            d = max(energy[i], 1e-300)
+            for j in range(hs.shape[1]):
+                hs[i, j] /= d
+        if bad[i]:
+            T[i] = np.nan
+            Z[i] = np.nan
+            tan[i] = np.nan
+            if hs_on:
+                hs[i] = np.nan
+    return k, nw, got, got_hs
