@@ -250,6 +250,7 @@ class AccumulatedGLR:
         # rows before the first window are 0 (the sum of nothing) and masked by the window count
         self._buf = np.zeros((H + _CHUNK, self.components))
         self._pos = H
+        self._longest = H  # the longest length: rows of sums kept before the new ones
         self._count = 0
         self.last_length = np.empty(0, np.int64)
         self.last_group = np.empty(0, np.int64)
@@ -258,7 +259,10 @@ class AccumulatedGLR:
         w = np.asarray(w, float).reshape(-1, self.components)
         if self._clipped:
             w = np.clip(w, -self.clip, self.clip)
-        parts = [self._update(w[a:a + _CHUNK]) for a in range(0, max(w.shape[0], 1), _CHUNK)]
+        if w.shape[0] <= _CHUNK:
+            out, self.last_length, self.last_group = self._update(w)
+            return out
+        parts = [self._update(w[a:a + _CHUNK]) for a in range(0, w.shape[0], _CHUNK)]
         if len(parts) == 1:
             out, self.last_length, self.last_group = parts[0]
             return out
@@ -270,7 +274,7 @@ class AccumulatedGLR:
         """The means since each candidate onset from differences of cumulative sums; per hypothesis the
         best length by g (the evidence is increasing in g for a fixed dimension), then the evidence of
         those only: one compiled call (:func:`_scan`)."""
-        n, H = w.shape[0], int(self.lengths.max())
+        n, H = w.shape[0], self._longest
         best, blen, bgrp = np.empty(n), np.empty(n, np.int64), np.empty(n, np.int64)
         if n == 0:
             return best, blen, bgrp

@@ -304,7 +304,7 @@ def mode_fit(modal: ModalDirections, precision: np.ndarray, deviation: np.ndarra
     if total is None:
         total = float(deviation @ precision @ deviation)
     th = theta[cols]  # (modes, k)
-    return th, np.clip(np.einsum("mi,mij,mj->m", th, blocks, th) / max(total, 1e-300), 0.0, 1.0)
+    return th, np.minimum(np.maximum(np.einsum("mi,mij,mj->m", th, blocks, th) / max(total, 1e-300), 0.0), 1.0)
 
 
 def mode_list(modal: ModalDirections, th: np.ndarray, share: np.ndarray, covered: float = 1.0

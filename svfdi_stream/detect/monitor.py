@@ -151,6 +151,8 @@ class Monitor:
             basis = self._dirs.J if a.get("basis", "directions") == "directions" else self._modal.J
             self._W = whitening(basis, P, self._acc.groups)
             self._h_acc = float(a["threshold"])
+            # e = x - μ gives T² = eᵀ P e and the accumulated test's input eᵀ W from one product e [P W]
+            self._PW = np.ascontiguousarray(np.hstack([P, self._W]))
         else:  # version 1: per-window directional GLR and a CUSUM
             if self._dirs is not None:
                 self._glr = DirectionalGLR(mean=mean, precision=P, directions=self._dirs.J)
@@ -273,7 +275,13 @@ class Monitor:
             return out
 
         fg = feats if all_good else feats[good]
-        stat_o = spread(self._omnibus.update(fg) / self._h_omni)
+        if self._acc is not None:
+            e = fg - self._mean
+            d = e.shape[1]
+            ePW = e @ self._PW
+            stat_o = spread(np.sum(ePW[:, :d] * e, axis=1) / self._h_omni)
+        else:
+            stat_o = spread(self._omnibus.update(fg) / self._h_omni)
         ratio = stat_o.copy()
         scores = np.zeros((n, q)) if q else None
         z = None
@@ -289,7 +297,7 @@ class Monitor:
         events: list[AlarmEvent] = []
         per_test = {"omnibus": stat_o.copy()}
         if self._acc is not None:
-            acc = spread(self._acc.update((fg - self._mean) @ self._W) / self._h_acc)
+            acc = spread(self._acc.update(ePW[:, d:]) / self._h_acc)
             lengths = spread(self._acc.last_length.astype(float))
             per_test["accumulated"] = acc
         else:
@@ -412,8 +420,8 @@ class Monitor:
         if onset_ns is None:
             covered = 1.0
         else:
-            frac = np.clip((times[first:] - onset_ns) / max(self._window_ns, 1), 0.0, 1.0)
-            covered = float(max(frac.mean(), 0.25))
+            frac = (times[first:] - onset_ns) / max(self._window_ns, 1)
+            covered = max(float(np.minimum(np.maximum(frac, 0.0), 1.0).mean()), 0.25)  # (np.clip's wrapper is slow)
         P = self.signature.precision
         # the scores are scale-free and the drifts linear in the deviation: rank the deviation per unit cover
         pooled = pooled / covered
