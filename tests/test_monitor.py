@@ -156,7 +156,7 @@ def test_pool_since_an_onset_is_the_mean_of_those_windows_also_past_the_history(
             continue
         last = len(kept_t) - 1
         for onset in (None, seen_t[0] - 1, kept_t[last // 2] - W // 3, kept_t[-1] + 5):
-            mean, times, first, got_last, count = mon._pool_since(onset)
+            mean, times, first, got_last, count, _covered = mon._pool_since(onset)
             assert times.tolist() == kept_t and got_last == last
             if onset is None:
                 want = last

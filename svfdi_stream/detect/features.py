@@ -54,6 +54,7 @@ from svfdi_stream.engine.lag_products import (
     lag_history,
     projected_tilts,
     sliding_correlation_hankels,
+    solve_tilt,
     subspace_block,
 )
 from svfdi_stream.engine.window_svd import WindowSVD
@@ -364,6 +365,6 @@ class SubspaceFeature(Windowed):
         Z = np.asarray(pool_mean, float).reshape(r + self.extra, r)
         Y, X = Z[:r], Z[r:]
         try:
-            return np.linalg.solve(Y.T, X.T).T.ravel()  # X Y⁻¹
+            return solve_tilt(Z, r).ravel()  # X Y⁻¹
         except np.linalg.LinAlgError:
             return np.linalg.lstsq(Y.T, X.T, rcond=None)[0].T.ravel()

@@ -37,6 +37,7 @@ from svfdi_stream.detect.comparator import AlarmState, Cusum, DirectionalCusum, 
 from svfdi_stream.detect.isolation import hypotheses, parameter_scores
 from svfdi_stream.detect.modal import mode_fit, mode_list
 from svfdi_stream.detect.nuisance import ConditionWindows
+from svfdi_stream.detect.pooling import pool_since
 from svfdi_stream.engine.ring import RingBuffer
 from svfdi_stream.errors import DataError, SvfdiError
 from svfdi_stream.results import AlarmEvent, Hypothesis, ModeShift, WindowBatch
@@ -373,24 +374,17 @@ class Monitor:
                             parameters=self.parameters, hankel_sigma=self._feature.hankel_sigma.copy())
         return MonitorUpdate(batch, events)
 
-    def _pool_since(self, onset_ns: int | None) -> tuple[np.ndarray, np.ndarray, int, int, int]:
+    def _pool_since(self, onset_ns: int | None) -> tuple[np.ndarray, np.ndarray, int, int, int, float]:
         """Mean history row (pool vector, then the condition correction) of the windows since the onset;
-        window end times, first and last index, count."""
-        off = int(self._hist.total > self._history)  # row 0 then only holds the sum before the kept windows
-        times = self._hist.times()[off:]
-        last = len(times) - 1
-        if onset_ns is None:
-            first = last
-        else:
-            # window end times increase: the first window that starts at or after the onset, else the
-            # first that ends after it, else the last
-            full = int(np.searchsorted(times, onset_ns + self._window_ns, side="left"))
-            after = int(np.searchsorted(times, onset_ns, side="right"))
-            first = full if full <= last else (after if after <= last else last)
-        count = last - first + 1
-        cum = self._hist.view()
-        total = cum[last + off] - cum[first + off - 1] if first + off > 0 else cum[last].copy()
-        return total / count, times, first, last, count
+        window end times, first and last index, count, mean covered fraction (:mod:`.pooling`)."""
+        h = self._hist
+        off = int(h.total > self._history)  # row 0 then only holds the sum before the kept windows
+        held = len(h)
+        lo = (h.total - 1) % h.capacity + h.capacity + 1 - held
+        row = np.empty(h.channels)
+        first, last, count, covered = pool_since(h._data, h._t_ns, lo, off, held, 0 if onset_ns is None else onset_ns,
+                                                 onset_ns is not None, self._window_ns, row)
+        return row, h.times()[off:], first, last, count, covered
 
     def _moved_channels(self, onset_ns: int | None) -> list[dict[str, Any]]:
         """Features that rank sensors (process plants): the channels that moved most since the onset."""
@@ -404,7 +398,7 @@ class Monitor:
         self._last_share = None
         if self._hist is None or (self._dirs is None and self._variation is None and self._modal is None):
             return _NO_RANKING
-        row, times, first, last, count = self._pool_since(onset_ns)
+        row, times, first, last, count, covered = self._pool_since(onset_ns)
         dp = self._pool_dim
         pooled = self._feature.from_pooled(row[:dp]) - self._pooled0
         if self._variation is not None:
@@ -417,11 +411,6 @@ class Monitor:
             self._last_share = self._variation.explained(pooled, self._P_raw, effect)
         # windows that began before the onset hold the change over part of their span only: to first order
         # the pooled deviation is drift × (mean covered fraction) × direction
-        if onset_ns is None:
-            covered = 1.0
-        else:
-            frac = (times[first:] - onset_ns) / max(self._window_ns, 1)
-            covered = max(float(np.minimum(np.maximum(frac, 0.0), 1.0).mean()), 0.25)  # (np.clip's wrapper is slow)
         P = self.signature.precision
         # the scores are scale-free and the drifts linear in the deviation: rank the deviation per unit cover
         pooled = pooled / covered

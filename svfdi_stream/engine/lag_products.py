@@ -43,8 +43,8 @@ from numba import njit
 from svfdi_stream.config import JIT
 from svfdi_stream.engine._kernels import update_packed
 
-__all__ = ["lag_capacity", "lag_history", "projected_tilts", "sliding_correlation_hankels", "sos_decimate",
-           "subspace_block", "window_energy"]
+__all__ = ["lag_capacity", "lag_history", "projected_tilts", "sliding_correlation_hankels", "solve_tilt",
+           "sos_decimate", "subspace_block", "window_energy"]
 
 
 def lag_capacity(rows: int, cols: int) -> int:
@@ -294,6 +294,13 @@ def projected_tilts(H, n, Lf, Rp, r, ridge, Z, T, tan):
         sv[:] = np.sort(sv)[::-1]
         for j in range(r):
             tan[w, j] = sv[j] if j < sv.shape[0] else 0.0
+
+
+@njit(**JIT)
+def solve_tilt(Z, r):
+    """X Y⁻¹ (m × r) of Z = [Y; X] ((r + m) × r) by LAPACK's LU (``numpy.linalg.LinAlgError`` when Y is
+    exactly singular); compiled, since numpy's solve costs three times its arithmetic at r = 8."""
+    return np.linalg.solve(Z[:r].T, Z[r:].T).T.copy()
 
 
 @njit(**JIT)
