@@ -169,6 +169,7 @@ class Monitor:
         # per signature parameter, its column in the directions (-1: none), for the per-window scores
         names = () if self._dirs is None else tuple(self._dirs.parameters)
         self._score_cols = np.array([names.index(p) if p in names else -1 for p in signature.parameters], np.int64)
+        self._score_same = names == tuple(signature.parameters)
         self._pooled0 = np.asarray(signature.stats.get("pooled_nominal", np.zeros(mean.shape)), float)
         self._window = 0
         self._nan_windows = 0
@@ -280,7 +281,8 @@ class Monitor:
             e = fg - self._mean
             d = e.shape[1]
             ePW = e @ self._PW
-            stat_o = spread(np.sum(ePW[:, :d] * e, axis=1) / self._h_omni)
+            w_acc = ePW[:, d:]
+            stat_o = spread((ePW[:, :d] * e).sum(axis=1) / self._h_omni)  # (np.sum's wrapper costs 3 µs more)
         else:
             stat_o = spread(self._omnibus.update(fg) / self._h_omni)
         ratio = stat_o.copy()
@@ -298,7 +300,7 @@ class Monitor:
         events: list[AlarmEvent] = []
         per_test = {"omnibus": stat_o.copy()}
         if self._acc is not None:
-            acc = spread(self._acc.update(ePW[:, d:]) / self._h_acc)
+            acc = spread(self._acc.update(w_acc) / self._h_acc)
             lengths = spread(self._acc.last_length.astype(float))
             per_test["accumulated"] = acc
         else:
@@ -316,7 +318,10 @@ class Monitor:
                 continue
             t = int(t_end[i])
             row = pools[i] if offsets is None else np.concatenate([pools[i], offsets[i]])
-            self._cum = row.copy() if self._cum is None else self._cum + row
+            if self._cum is None:
+                self._cum = row.copy()
+            else:  # (the ring keeps its own copy of every row)
+                np.add(self._cum, row, out=self._cum)
             if self._hist is None:
                 self._hist = RingBuffer(channels=row.size, capacity=self._history + 1)
                 self._pool_dim = pools.shape[1]
@@ -326,7 +331,7 @@ class Monitor:
                 c = float(acc[i])
                 # onset: the end of the last window before the winning accumulation length
                 back = int(lengths[i])
-                self._reset_t = None if back >= kept else int(self._hist.times(back + 1)[0])
+                self._reset_t = None if back >= kept else self._hist.stamp(back)
                 ratio[i] = max(ratio[i], c)
                 sustained = c >= 1.0
             elif z is not None:
@@ -334,7 +339,7 @@ class Monitor:
                 c = dc.step(z[i])
                 # onset: the end of the last window at which the largest sum was zero
                 back = dc.count - 1 - int(dc.reset_window[dc.argmax])
-                self._reset_t = None if back >= kept else int(self._hist.times(back + 1)[0])
+                self._reset_t = None if back >= kept else self._hist.stamp(back)
             else:
                 c = self._cusum.step(float(primary[i]))
                 if c == 0.0:
@@ -366,7 +371,12 @@ class Monitor:
             alarm[i] = self._state.active
             if scores is not None and self._open is not None:
                 sc = self._open.last._score
-                scores[i] = 0.0 if sc is None else np.where(self._score_cols >= 0, sc[self._score_cols], 0.0)
+                if sc is None:
+                    scores[i] = 0.0
+                elif self._score_same:
+                    scores[i] = sc
+                else:
+                    scores[i] = np.where(self._score_cols >= 0, sc[self._score_cols], 0.0)
         self._window += n
         self.last_ratios = per_test
         batch = WindowBatch(t_ns=t_end.astype(np.int64), index=index, sigma=self._feature.sigma.copy(),

@@ -150,6 +150,11 @@ class RingBuffer:
         out.flags.writeable = False
         return out
 
+    def stamp(self, back: int = 0) -> int:
+        """Time stamp of the sample ``back`` places before the newest (0: the newest; unchecked, as
+        :meth:`append`)."""
+        return int(self._t_ns[self._end() - 1 - back])
+
     def __repr__(self) -> str:
         return f"RingBuffer(channels={self.channels}, capacity={self.capacity}, total={self._total})"
 
