@@ -46,7 +46,9 @@ def tridiagonalize(G, W, d, e, v, w):
     W (n × n) is work space (overwritten with the reduced trailing blocks); v, w are work vectors (n).
     """
     n = G.shape[0]
-    W[:, :] = G
+    for i in range(n):
+        for j in range(n):
+            W[i, j] = G[i, j]
     for k in range(n - 2):
         m = n - k - 1  # length of the column below the diagonal
         d[k] = W[k, k]
@@ -275,7 +277,8 @@ def gram_top_vectors(G, k, fro_g, lam, U):
     ev, vec = np.linalg.eigh(G)
     for j in range(k):
         lam[j] = ev[n - 1 - j]
-        U[:, j] = vec[:, n - 1 - j]
+        for i in range(n):
+            U[i, j] = vec[i, n - 1 - j]
     tn = max(abs(ev[0]), abs(ev[n - 1]))
     return dense_bound(n, fro_g, tn, 4.0 * EPS * tn)
 

@@ -44,7 +44,7 @@ from numba import njit
 
 from svfdi_stream.config import JIT
 from svfdi_stream.engine._dense import WV_PER_K, WV_PER_N, gram_top, gram_top_vectors, sigma_error
-from svfdi_stream.engine._small import orth_against, orth_cols
+from svfdi_stream.engine._small import orth_against, orth_cols, put
 
 EPS = 2.220446049250313e-16
 LAZY_HOP = 8  # from this hop on, Z = G Q is recomputed per window instead of slid per sample
@@ -106,7 +106,9 @@ def _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm):
                 for b in range(p):
                     acc[a, b] += ya * Y[c + d, b]
         slot = s % L
-        hist[d, slot, :, :] = acc
+        for a in range(p):
+            for b in range(p):
+                hist[d, slot, a, b] = acc[a, b]
         nrm[d, slot] = np.sum(acc * acc)
         for i in range(1, L - d):
             u_old = i - 1
@@ -115,7 +117,9 @@ def _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm):
                 for b in range(p):
                     acc[a, b] += Y[u_new, a] * Y[u_new + d, b] - Y[u_old, a] * Y[u_old + d, b]
             slot = (s + i) % L
-            hist[d, slot, :, :] = acc
+            for a in range(p):
+                for b in range(p):
+                    hist[d, slot, a, b] = acc[a, b]
             nrm[d, slot] = np.sum(acc * acc)
 
 
@@ -170,10 +174,10 @@ def _gram_stats(hist, nrm, s, p, L):
 @njit(**JIT)
 def _refresh_products(G, Q, Z, A, S):
     """Z = G Q, A = Qᵀ Z (symmetrised), S = Zᵀ Z."""
-    Z[:, :] = np.dot(G, Q)
-    A[:, :] = np.dot(Q.T, Z)
-    A[:, :] = 0.5 * (A + A.T)
-    S[:, :] = np.dot(Z.T, Z)
+    put(Z, 0, 0, np.dot(G, Q))
+    put(A, 0, 0, np.dot(Q.T, Z))
+    put(A, 0, 0, 0.5 * (A + A.T))
+    put(S, 0, 0, np.dot(Z.T, Z))
 
 
 @njit(**JIT)
@@ -188,7 +192,7 @@ def _power_step(G, Q, Z, A, S):
     """
     if not orth_cols(Z, Q):
         q, _r = np.linalg.qr(Z)
-        Q[:, :] = q
+        put(Q, 0, 0, q)
     _refresh_products(G, Q, Z, A, S)
 
 
@@ -199,7 +203,8 @@ def _ritz(A, theta, V):
     m = w.shape[0]
     for k in range(m):
         theta[k] = w[m - 1 - k]
-        V[:, k] = v[:, m - 1 - k]
+        for i in range(m):
+            V[i, k] = v[i, m - 1 - k]
 
 
 @njit(**JIT)
@@ -231,34 +236,40 @@ def _expand_step(G, U, GU, T11, SU, Q, Z, A, S, theta, V, Om, sketch):
     GW = np.dot(G, W)
     mk = m + k
     T = np.empty((mk, mk))
-    T[:m, :m] = T11
+    put(T, 0, 0, T11)
     C = np.dot(GU.T, W)
-    T[:m, m:] = C
-    T[m:, :m] = C.T
-    T[m:, m:] = np.dot(W.T, GW)
+    put(T, 0, m, C)
+    put(T, m, 0, C.T)
+    put(T, m, m, np.dot(W.T, GW))
     ev_a, Y_a = np.linalg.eigh(0.5 * (T + T.T))
-    ev = ev_a[::-1].copy()  # largest first
+    # the m largest first: Yt = [Y1; Y2] their eigenvectors
     Yt = np.empty((mk, m))
+    Y1 = np.empty((m, m))
+    Y2 = np.empty((k, m))
     for j in range(m):
-        Yt[:, j] = Y_a[:, mk - 1 - j]
-    Y1 = np.ascontiguousarray(Yt[:m])
-    Y2 = np.ascontiguousarray(Yt[m:])
+        for i in range(mk):
+            y = Y_a[i, mk - 1 - j]
+            Yt[i, j] = y
+            if i < m:
+                Y1[i, j] = y
+            else:
+                Y2[i - m, j] = y
     SS = np.empty((mk, mk))  # [GU, GW]ᵀ [GU, GW]
-    SS[:m, :m] = SU
+    put(SS, 0, 0, SU)
     X = np.dot(GU.T, GW)
-    SS[:m, m:] = X
-    SS[m:, :m] = X.T
-    SS[m:, m:] = np.dot(GW.T, GW)
-    Q[:, :] = np.dot(U, Y1) + np.dot(W, Y2)
-    Z[:, :] = np.dot(GU, Y1) + np.dot(GW, Y2)
+    put(SS, 0, m, X)
+    put(SS, m, 0, X.T)
+    put(SS, m, m, np.dot(GW.T, GW))
+    put(Q, 0, 0, np.dot(U, Y1) + np.dot(W, Y2))
+    put(Z, 0, 0, np.dot(GU, Y1) + np.dot(GW, Y2))
     Sn = np.dot(Yt.T, np.dot(SS, Yt))
-    S[:, :] = 0.5 * (Sn + Sn.T)
+    put(S, 0, 0, 0.5 * (Sn + Sn.T))
     # Q holds Ritz vectors now: A = Qᵀ G Q is diag(θ) (to round-off, which moves the eigenvalues by less than
     # the certificate's allowance), so the Ritz pairs are (θ, I)
     A[:, :] = 0.0
     V[:, :] = 0.0
     for j in range(m):
-        theta[j] = ev[j]
+        theta[j] = ev_a[mk - 1 - j]
         A[j, j] = theta[j]
         V[j, j] = 1.0
     return True
@@ -364,7 +375,9 @@ def _exact_window(ring, Nr, t, p, L, K, m, Q, sig_out):
         for k in range(n):
             H[k, j] = flat[off + k]
     u, sv, _vt = np.linalg.svd(H, full_matrices=False)
-    Q[:, :] = u[:, :m]
+    for i in range(n):
+        for j in range(m):
+            Q[i, j] = u[i, j]
     for k in range(sig_out.shape[0]):
         sig_out[k] = sv[k]
 
@@ -579,8 +592,9 @@ def update_packed(y, cfg, ist, fst, buf, out, tol):
                 ab += av * bv
             fst[F_MASS_G] += aa + bb
             if hop == 1 and ist[I_G_T] == t - 1:  # G in use at every sample: its rank-2 change beats re-assembly
-                va[:] = flat[oa : oa + n]
-                vb[:] = flat[ob : ob + n]
+                for i in range(n):
+                    va[i] = flat[oa + i]
+                    vb[i] = flat[ob + i]
                 for i in range(n):
                     av = va[i]
                     bv = vb[i]
@@ -636,7 +650,8 @@ def update_packed(y, cfg, ist, fst, buf, out, tol):
                 ist[I_FALLBACKS] += 1
                 ist[I_HAVE_Q] = 0  # Z = G Q cannot be kept at this scale; rebuilt from the data later
                 ist[I_DIRTY] = 1
-            out[n_out, :] = sig
+            for i in range(r):
+                out[n_out, i] = sig[i]
             n_out += 1
             ist[I_WINDOWS] += 1
             ist[I_VALID] = 0
@@ -650,9 +665,9 @@ def update_packed(y, cfg, ist, fst, buf, out, tol):
             _gram_at(hist, s, p, L, G, ist, t)
             have_g = True
             if n_d == hop:  # Z ← G Q of this window from the last one's (only the step's direction uses it)
-                Z[:, :] += np.dot(Ds.T, np.dot(Dt, Q))
+                put(Z, 0, 0, Z + np.dot(Ds.T, np.dot(Dt, Q)))
             else:
-                Z[:, :] = np.dot(G, Q)
+                put(Z, 0, 0, np.dot(G, Q))
             _power_step(G, Q, Z, A, S)
             fst[F_MASS_Z] = 0.0
             ist[I_ITERS] += 1
@@ -710,7 +725,7 @@ def update_packed(y, cfg, ist, fst, buf, out, tol):
                     stepped = True
                 else:  # orthogonal iteration on the Ritz basis: Q ← orth(Z V), Z ← G Q
                     q, _r = np.linalg.qr(np.dot(Z, V))
-                    Q[:, :] = q
+                    put(Q, 0, 0, q)
                     ist[I_ITERS] += 1
                     stepped = True
                     _refresh_products(G, Q, Z, A, S)
@@ -773,7 +788,8 @@ def update_packed(y, cfg, ist, fst, buf, out, tol):
                 for i in range(r):  # the next dense window's starting points
                     theta[i] = lam[i]
             ist[I_WARM] = t if ok or restart else -1
-        out[n_out, :] = sig
+        for i in range(r):
+            out[n_out, i] = sig[i]
         n_out += 1
         ist[I_WINDOWS] += 1
         ist[I_VALID] = 1

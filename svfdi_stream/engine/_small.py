@@ -24,6 +24,22 @@ EPS = 2.220446049250313e-16
 
 
 @njit(**JIT)
+def put(dst, i0, j0, src):
+    """dst[i0:i0 + a, j0:j0 + b] = src (a × b) as plain loops.
+
+    numba compiles every array slice assignment into a broadcasting copy with a formatted shape error, some
+    thousands of LLVM instructions per calling function, which its linking then optimises again in every
+    caller up to the entry point; the engine's shapes always match, so this copies (bounds checked) instead.
+    """
+    a, b = src.shape
+    if i0 < 0 or j0 < 0 or i0 + a > dst.shape[0] or j0 + b > dst.shape[1]:
+        raise ValueError("put: block outside the destination")
+    for i in range(a):
+        for j in range(b):
+            dst[i0 + i, j0 + j] = src[i, j]
+
+
+@njit(**JIT)
 def _chol_pass(Y, C):
     """Y ← Y R⁻¹ with Rᵀ R = C (= Yᵀ Y); False when the Cholesky factorisation breaks down."""
     m = C.shape[0]
@@ -49,7 +65,7 @@ def _chol_pass(Y, C):
             for k in range(i + 1, j + 1):
                 t += R[i, k] * Ri[k, j]
             Ri[i, j] = -t / R[i, i]
-    Y[:, :] = np.dot(Y, Ri)
+    put(Y, 0, 0, np.dot(Y, Ri))
     return True
 
 
@@ -80,15 +96,16 @@ def orth_cols(X, Q):
         s = 1.0 / np.sqrt(s)
         for i in range(n):
             Y[i, j] = X[i, j] * s
-    Yt = np.ascontiguousarray(Y.T)
+    Yt = np.empty((m, n))
+    put(Yt, 0, 0, Y.T)
     for _pass in range(3):
         C = np.dot(Yt, Y)
         if _off_identity(C) <= 1e3 * EPS:
-            Q[:, :] = Y
+            put(Q, 0, 0, Y)
             return True
         if _pass == 2 or not _chol_pass(Y, C):
             return False
-        Yt[:, :] = Y.T
+        put(Yt, 0, 0, Y.T)
     return False
 
 
