@@ -239,7 +239,7 @@ def sigma_error(lam_hat, delta):
     return min(np.sqrt(delta), delta / (np.sqrt(lh) + np.sqrt(lo) + 1e-300))
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def gram_top(G, k, fro_g, W, wv, cnt, lam, warm):
     """λ̂_1..λ̂_k of G (largest first) into lam; returns δ (without e_G) for ‖G‖_F = fro_g.
 
@@ -266,7 +266,7 @@ def gram_top(G, k, fro_g, W, wv, cnt, lam, warm):
     return dense_bound(n, fro_g, tn, width)
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def gram_top_vectors(G, k, fro_g, lam, U):
     """λ̂_1..λ̂_k and their eigenvectors (columns of U, n × k) by LAPACK's eigh; returns δ (without e_G).
 

@@ -91,6 +91,19 @@ def _row(Nr, t, u):
 
 
 @njit(**JIT)
+def _store_lag(acc, hist, nrm, d, slot):
+    """hist[d, slot] = acc and nrm[d, slot] = its ‖·‖_F² (summed in the order of np.sum, row by row)."""
+    p = acc.shape[0]
+    sq = 0.0
+    for a in range(p):
+        for b in range(p):
+            v = acc[a, b]
+            hist[d, slot, a, b] = v
+            sq += v * v
+    nrm[d, slot] = sq
+
+
+@njit(**JIT)
 def _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm):
     """Exact lag products of the window ending at t: first block row summed, the rest slid L times."""
     N = L + K - 1
@@ -105,22 +118,14 @@ def _rebuild_lags(ring, Nr, t, p, L, K, hist, nrm):
                 ya = Y[c, a]
                 for b in range(p):
                     acc[a, b] += ya * Y[c + d, b]
-        slot = s % L
-        for a in range(p):
-            for b in range(p):
-                hist[d, slot, a, b] = acc[a, b]
-        nrm[d, slot] = np.sum(acc * acc)
+        _store_lag(acc, hist, nrm, d, s % L)
         for i in range(1, L - d):
             u_old = i - 1
             u_new = i - 1 + K
             for a in range(p):
                 for b in range(p):
                     acc[a, b] += Y[u_new, a] * Y[u_new + d, b] - Y[u_old, a] * Y[u_old + d, b]
-            slot = (s + i) % L
-            for a in range(p):
-                for b in range(p):
-                    hist[d, slot, a, b] = acc[a, b]
-            nrm[d, slot] = np.sum(acc * acc)
+            _store_lag(acc, hist, nrm, d, (s + i) % L)
 
 
 @njit(**JIT)
@@ -180,7 +185,7 @@ def _refresh_products(G, Q, Z, A, S):
     put(S, 0, 0, np.dot(Z.T, Z))
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _power_step(G, Q, Z, A, S):
     """One step of subspace iteration with the window's G: Q ← orth(Z), Z ≈ G Q on entry (exactly, or slid
     from the last window by the columns that entered and left), then Z = G Q, A = Qᵀ Z, S = Zᵀ Z exactly.
@@ -286,10 +291,16 @@ def _worst(S, theta, V, Om):
         for k in range(m):
             acc += V[k, i] * SV[k, i]
         q[i] = -acc
-    order = np.argsort(q)
+    # the order of a stable argsort of q (NaN last), by selection: no sort routine to compile for this
+    taken = np.zeros(m, dtype=np.bool_)
     Om[:, :] = 0.0
     for c in range(Om.shape[1]):
-        Om[order[c], c] = 1.0
+        best = -1
+        for i in range(m):
+            if not taken[i] and (best < 0 or q[i] < q[best] or (np.isnan(q[best]) and not np.isnan(q[i]))):
+                best = i
+        taken[best] = True
+        Om[best, c] = 1.0
     return True
 
 
@@ -382,7 +393,7 @@ def _exact_window(ring, Nr, t, p, L, K, m, Q, sig_out):
         sig_out[k] = sv[k]
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _rebuild_window(ring, Nr, t, s, p, L, K, hist, nrm, G, ist, fst):
     """Exact lag products and G of the window ending at t (round-off of the sliding sums reset).
 
@@ -396,7 +407,7 @@ def _rebuild_window(ring, Nr, t, s, p, L, K, hist, nrm, G, ist, fst):
     return _gram_stats(hist, nrm, s, p, L)
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _go_dense(ist, longer):
     """Dense windows from the next one on, for a stretch that doubles (``longer``) or starts over."""
     b_len = min(max(2 * ist[I_BACKOFF], BACKOFF0), BACKOFF_MAX) if longer else BACKOFF0
@@ -405,7 +416,7 @@ def _go_dense(ist, longer):
     ist[I_MODE] = 1
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _dense_window(G, r, tol, e_g, fro2, vec, Wd, wv, cnt, lam, Q, sig, warm):
     """σ_1..σ_r of the window from the dense eigen-solve of the maintained G (``_dense``), into sig.
 

@@ -39,7 +39,7 @@ def put(dst, i0, j0, src):
             dst[i0 + i, j0 + j] = src[i, j]
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _chol_pass(Y, C):
     """Y ← Y R⁻¹ with Rᵀ R = C (= Yᵀ Y); False when the Cholesky factorisation breaks down."""
     m = C.shape[0]
@@ -69,7 +69,7 @@ def _chol_pass(Y, C):
     return True
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _off_identity(C):
     m = C.shape[0]
     worst = 0.0
