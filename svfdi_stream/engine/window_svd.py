@@ -66,6 +66,8 @@ state from the data once the bad samples have left the window, so later windows 
 
 from __future__ import annotations
 
+import contextlib
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,6 +76,31 @@ from svfdi_stream import config
 from svfdi_stream.errors import ConfigError, DataError
 
 __all__ = ["EngineState", "WindowSVD"]
+
+#: What is said on stderr when the fast engine has to be compiled (no usable entry in numba's cache).
+COMPILE_NOTICE = "svfdi: compiling the engine for this machine (first run only, up to a minute)"
+_engine_called = False  # the fast kernel has been called in this process (its cache lookup is done)
+
+
+@contextlib.contextmanager
+def _compile_notice(dispatcher, message: str = COMPILE_NOTICE):
+    """Print ``message`` on stderr if ``dispatcher`` gets compiled inside the block.
+
+    numba's ``numba:compile`` event starts only after its on-disk cache lookup has missed, so the message
+    appears exactly when the kernel is compiled rather than loaded (once per machine and source version).
+    """
+    from numba.core import event
+
+    class Notice(event.Listener):
+        def on_start(self, ev: event.Event) -> None:
+            if ev.data["dispatcher"] is dispatcher:
+                print(message, file=sys.stderr, flush=True)
+
+        def on_end(self, ev: event.Event) -> None:
+            pass
+
+    with event.install_listener("numba:compile", Notice()):
+        yield
 
 
 @dataclass(frozen=True)
@@ -283,7 +310,10 @@ class WindowSVD:
         out = np.empty((n_win, self.rank))
         if n:
             if self._fast:
-                written = self._kern.update_packed(y, self._cfg, self._ist, self._fst, self._buf, out, self.tol)
+                if _engine_called:
+                    written = self._kern.update_packed(y, self._cfg, self._ist, self._fst, self._buf, out, self.tol)
+                else:
+                    written = self._first_fast_update(y, out)
             else:
                 written = self._update_exact(y, out)
             if written != n_win:  # pragma: no cover - internal consistency
@@ -291,6 +321,15 @@ class WindowSVD:
         self._seen = seen + n
         self._samples += n
         return out
+
+    def _first_fast_update(self, y: np.ndarray, out: np.ndarray) -> int:
+        """The process's first call of the kernel: says so on stderr if it has to be compiled."""
+        global _engine_called
+        kern = self._kern
+        with _compile_notice(kern.update_packed):
+            written = kern.update_packed(y, self._cfg, self._ist, self._fst, self._buf, out, self.tol)
+        _engine_called = True
+        return written
 
     def _update_exact(self, y: np.ndarray, out: np.ndarray) -> int:
         N, L, K, p, r = self._N, self.rows, self.cols, self.channels, self.rank
