@@ -109,6 +109,7 @@ def _replay(sig, y: np.ndarray) -> dict:
     from svfdi_stream.detect.monitor import Monitor
 
     mon = Monitor(sig)
+    mon.skip_hankel_sigma()  # nothing here records windows (as ``svfdi replay`` without an output)
     t_ns = np.arange(len(y), dtype=np.int64) * int(1e9 / RATE_HZ)
     block = 72000
     for a in range(0, len(y), block):

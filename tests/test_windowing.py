@@ -136,6 +136,27 @@ def test_hankel_sigma_is_the_data_hankels_normalised_singular_values(stream):
         assert np.abs(hs - s[:f.rank] / np.sqrt(np.sum(s * s))).max() <= 1e-6 * s[0] / np.sqrt(np.sum(s * s))
 
 
+def test_learning_extractor_gives_the_same_features_and_pools_without_trend_or_hankel_sigma(stream):
+    """What learning skips (the trend's SVD, the data Hankel's σ) changes neither features nor pools."""
+    y, ref = stream
+    full, lean = _subspace(ref), _subspace(ref)
+    lean.skip_trend()
+    lean.skip_hankel_sigma()
+    np.testing.assert_array_equal(lean.update(y), full.update(y))
+    np.testing.assert_array_equal(lean.pool, full.pool)
+    assert np.isfinite(full.sigma).all() and np.isnan(lean.sigma).all() and lean.sigma.shape == full.sigma.shape
+    assert lean.hankel_sigma.shape == (len(full.end_index), 0)
+
+
+def test_quadratic_form_equals_the_three_operand_einsum():
+    from svfdi_stream.detect.signature import quadratic_form
+
+    rng = np.random.default_rng(3)
+    E, A = rng.standard_normal((200, 30)), rng.standard_normal((30, 30))
+    P = A @ A.T
+    np.testing.assert_allclose(quadratic_form(E, P), np.einsum("ij,jk,ik->i", E, P, E), rtol=1e-12)
+
+
 def _run(make, y, cuts, t_ns=None):
     f = make()
     out = {k: [] for k in ("feat", "pool", "sigma", "hs", "end", "bad", "ns")}

@@ -297,7 +297,8 @@ class SubspaceFeature(Windowed):
         r, m, n = self.rank, self.extra, H.shape[0]
         Z, T, tan = np.empty((n, r + m, r)), np.empty((n, m, r)), np.empty((n, r))
         if n:
-            projected_tilts(np.ascontiguousarray(H), n, self._Lf, self._Rp, r, float(self.ref.ridge), Z, T, tan)
+            projected_tilts(np.ascontiguousarray(H), n, self._Lf, self._Rp, r, float(self.ref.ridge), Z, T, tan,
+                            self._trend)
         return T.reshape(n, m * r), Z.reshape(n, (r + m) * r), tan
 
     def from_pooled(self, pool_mean: np.ndarray) -> np.ndarray:

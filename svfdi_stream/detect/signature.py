@@ -88,6 +88,12 @@ def _arr(v: Any) -> Any:
     return v.tolist() if isinstance(v, np.ndarray) else v
 
 
+def quadratic_form(E: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """eᵢᵀ P eᵢ of every row of E (n, d) through one matrix product (``einsum("ij,jk,ik->i")`` would loop
+    over n d² products without BLAS, the largest cost of learning a day of windows at a 1 s hop)."""
+    return np.einsum("ij,ij->i", E @ P, E)
+
+
 def shrunk_covariance(X: np.ndarray, n_eff: float) -> tuple[np.ndarray, np.ndarray, float]:
     """Mean, covariance shrunk towards its diagonal (Ledoit-Wolf intensity for n_eff samples), intensity."""
     n, d = X.shape
@@ -260,9 +266,15 @@ class Signature:
         def make():
             return _make_feature(cfg, p, reference)
 
+        def make_learning():  # what learning reads of a window is its feature and pool vector only
+            f = make()
+            f.skip_hankel_sigma()
+            f.skip_trend()
+            return f
+
         feats, pool_list, ends = [], [], []
         for s in segs:
-            f = make()
+            f = make_learning()
             feats.append(f.update(s))
             pool_list.append(f.pool)
             ends.append(f.end_index)
@@ -300,10 +312,10 @@ class Signature:
         # fault directions need the reference only (not μ, Σ)
         nominal_pooled = make().from_pooled(pools.mean(axis=0))
         if fault_recordings:
-            directions = labelled_directions(make, (X, pools), fault_recordings)
+            directions = labelled_directions(make_learning, (X, pools), fault_recordings)
         elif model is not None:
             opts = dict(model_options or {})
-            directions = model_directions(make, model, rate_hz=cfg.rate_hz, **opts)
+            directions = model_directions(make_learning, model, rate_hz=cfg.rate_hz, **opts)
         if directions is not None and directions.J.shape[0] != d:
             raise ConfigError("fault directions do not match the feature dimension", field="--model")
 
@@ -334,7 +346,7 @@ class Signature:
                 P_k = variation.precision(P_k)
             E = X[test_idx] - mu_k
             # split held-out windows into their contiguous runs (segments)
-            held["omnibus"].append(np.einsum("ij,jk,ik->i", E, P_k, E))
+            held["omnibus"].append(quadratic_form(E, P_k))
             if accumulated:
                 held["w"].append(E @ whitening(Jh, P_k, groups))
             elif directions is not None:
@@ -357,14 +369,14 @@ class Signature:
         sur_x: list[np.ndarray] = []
         if accumulated and not conditions:
             # surrogates of the monitored channels alone would lose their relation to measured conditions
-            sur_x = surrogate_features(make_feature=make, segments=segs, hours=surrogate_hours, hop_s=cfg.hop_s,
-                                       rate_hz=cfg.rate_hz)
+            sur_x = surrogate_features(make_feature=make_learning, segments=segs, hours=surrogate_hours,
+                                       hop_s=cfg.hop_s, rate_hz=cfg.rate_hz)
         for name in ("omnibus", "glr"):
             if name not in shares:
                 continue
             seqs = held[name]
             if name == "omnibus" and sur_x:  # the omnibus T² also on the surrogate hours
-                seqs = seqs + [np.einsum("ij,jk,ik->i", x - mu, P, x - mu) for x in sur_x]
+                seqs = seqs + [quadratic_form(x - mu, P) for x in sur_x]
             info = calibrate_threshold(seqs, alarms_per_hour=shares[name] * false_alarms_per_hour,
                                        windows_per_hour=windows_per_hour, run=run,
                                        upper=UPPER if name == "omnibus" and sur_x else None,
@@ -376,7 +388,8 @@ class Signature:
         if accumulated:
             W = whitening(Jh, P, groups)
             info = calibrate_accumulated(
-                make_feature=make, segments=segs, nominal_w=[(f - mu) @ W for f in feats], held_out_w=held["w"],
+                make_feature=make_learning, segments=segs, nominal_w=[(f - mu) @ W for f in feats],
+                held_out_w=held["w"],
                 mean=mu, W=W, groups=groups, hop_s=cfg.hop_s, rate_hz=cfg.rate_hz,
                 alarms_per_hour=shares["accumulated"] * false_alarms_per_hour, run=run,
                 surrogate_hours=0.0, surrogate_x=sur_x,

@@ -162,6 +162,7 @@ class Windowed:
         self._scale = np.asarray(scale, float).reshape(self.channels)
         self.ring = RingBuffer(channels=self.channels, capacity=max(self.span, self.history + 1) + CHUNK)
         self._hsig = None
+        self._trend = True  # compute ``sigma`` (see skip_trend)
         if hankel_rows is not None and hankel_rank is not None and self.span - hankel_rows + 1 >= 1:
             self._hsig = HankelSigma(channels=self.channels, rows=hankel_rows, span=self.span,
                                      rank=hankel_rank, hop=self.hop)
@@ -195,6 +196,11 @@ class Windowed:
         """Windows carry no ``hankel_sigma`` from now on (``hankel_rank`` 0): for a run whose outputs record
         no windows, which then does not pay for the data Hankel's SVD of every window."""
         self._hsig = None
+
+    def skip_trend(self) -> None:
+        """Windows carry NaN for ``sigma`` from now on (the features and pool vectors are unchanged): for
+        learning, which reads only those and then does not pay for the trend of every window."""
+        self._trend = False
 
     def reset(self) -> None:
         """Forget the buffered samples (after a gap): the next window needs a full span of new samples."""

@@ -219,12 +219,13 @@ def _column_norms(A, out):
 
 
 @njit(**JIT)
-def projected_tilts(H, n, Lf, Rp, r, ridge, Z, T, tan):
+def projected_tilts(H, n, Lf, Rp, r, ridge, Z, T, tan, want_tan=True):
     """Per window w < n: Z = Lf H_w Rp ((r + m) × r), Y = Z[:r], X = Z[r:], and with Y = U S Vᵀ
 
         T_w   = X Yᵀ (Y Yᵀ + ε² I)⁻¹ = X V diag(1 / (s² + ε²)) (U S)ᵀ,   ε = ridge · mean(s)
         tan_w = singular values of X Y⁻¹ = those of X V diag(1 / s), descending (inf when Y is singular)
 
+    ``want_tan`` False leaves tan NaN and skips its SVD of X V diag(1 / s) (learning reads Z and T only).
     The SVDs are one-sided Jacobi (:func:`_jacobi_columns`: Y V = U S directly). H : (≥ n, n_H, n_H);
     Lf : (r + m, n_H); Rp : (n_H, r); outputs Z (≥ n, r + m, r), T (≥ n, m, r), tan (≥ n, r). A window
     with a non-finite entry of Z gets NaN in T and tan.
@@ -271,6 +272,10 @@ def projected_tilts(H, n, Lf, Rp, r, ridge, Z, T, tan):
                     if s[j] > 0.0:
                         acc += XV[i, j] * W[a, j] / (s[j] * s[j] + eps * eps)
                 T[w, i, a] = acc
+        if not want_tan:
+            for j in range(r):
+                tan[w, j] = np.nan
+            continue
         if smin <= 0.0 or m == 0:
             for j in range(r):
                 tan[w, j] = np.inf if smin <= 0.0 else 0.0
