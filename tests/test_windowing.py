@@ -146,6 +146,12 @@ def test_learning_extractor_gives_the_same_features_and_pools_without_trend_or_h
     np.testing.assert_array_equal(lean.pool, full.pool)
     assert np.isfinite(full.sigma).all() and np.isnan(lean.sigma).all() and lean.sigma.shape == full.sigma.shape
     assert lean.hankel_sigma.shape == (len(full.end_index), 0)
+    full, lean = _subspace(ref), _subspace(ref)  # live-sized blocks: the full one takes the one-call path
+    lean.skip_trend()
+    for a in range(0, 3000, 100):
+        np.testing.assert_array_equal(lean.update(y[a:a + 100]), full.update(y[a:a + 100]))
+        np.testing.assert_array_equal(lean.pool, full.pool)
+        assert np.isnan(lean.sigma).all() and lean.sigma.shape == full.sigma.shape
 
 
 def test_quadratic_form_equals_the_three_operand_einsum():

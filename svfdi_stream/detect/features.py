@@ -287,7 +287,8 @@ class SubspaceFeature(Windowed):
         q = self._dec.factor
         n_dec = y.shape[0] // q + 1
         eng = None if self._hsig is None else self._hsig.engine
-        if n_dec > CHUNK or n_dec // self.hop + 1 > self.FAST_WINDOWS or (eng is not None and not eng._fast):
+        if (n_dec > CHUNK or n_dec // self.hop + 1 > self.FAST_WINDOWS or (eng is not None and not eng._fast)
+                or not self._trend):  # a learning extractor (skip_trend) takes the general path
             return super().update(y, t_ns)
         timed = t_ns is not None
         t = self._no_stamps
