@@ -233,3 +233,26 @@ def test_projected_tilts_jacobi_equals_lapack_at_other_shapes(r, m):
         sv = np.linalg.svd(X @ np.linalg.inv(Y), compute_uv=False)
         ref[:len(sv)] = sv
         np.testing.assert_allclose(tan[w], ref, rtol=1e-8 if w == 1 else 1e-10, atol=1e-12 * ref.max())
+
+
+def test_live_blocks_in_one_call_equal_the_general_path_to_the_bit(stream):
+    """A block that is one ring piece and ends few windows runs in one compiled call (subspace_block); the
+    same blocks through the general path (Windowed.update, _piece, the lag-product kernel, the tilts,
+    WindowSVD) give the same windows bit for bit, NaN windows, stamps and hankel_sigma included."""
+    y, ref = stream
+    y = y.copy()
+    y[2500, 0] = np.nan
+    t_ns = np.arange(len(y), dtype=np.int64) * 5_000_000 + 7
+    for timed in (None, t_ns):
+        fast, general = _subspace(ref), _subspace(ref)
+        general.FAST_WINDOWS = 0  # every block takes the general path
+        rows = {"fast": [], "general": []}
+        for a in range(0, len(y), 40):
+            for key, f in (("fast", fast), ("general", general)):
+                t = None if timed is None else timed[a:a + 40]
+                rows[key].append((f.update(y[a:a + 40], t), f.pool, f.sigma, f.hankel_sigma, f.end_index, f.bad,
+                                  f.end_ns))
+        assert fast._fast is not None and general._fast is None
+        for got, want in zip(zip(*rows["fast"], strict=True), zip(*rows["general"], strict=True), strict=True):
+            np.testing.assert_array_equal(np.concatenate(got), np.concatenate(want))
+        assert np.isnan(np.concatenate([r[0] for r in rows["fast"]])).any()

@@ -19,7 +19,9 @@ decimated samples between window ends, ``L`` block rows, ``r`` rank.
    features, pool vectors, ``sigma`` and ``hankel_sigma``; the stream goes on, later windows are exact.
 
 The input is cut into pieces of at most ``CHUNK`` decimated samples so the ring (capacity ``N`` +
-history + ``CHUNK``) always still holds every window a piece ends.
+history + ``CHUNK``) always still holds every window a piece ends. A block of the subspace feature that
+is one piece and ends few windows (a live block) runs steps 1-4 in one compiled call
+(:func:`svfdi_stream.engine.lag_products.subspace_block`, the same kernels in the same order as here).
 """
 
 from __future__ import annotations
