@@ -287,7 +287,8 @@ class SubspaceFeature(Windowed):
         q = self._dec.factor
         n_dec = y.shape[0] // q + 1
         eng = None if self._hsig is None else self._hsig.engine
-        if n_dec > CHUNK or n_dec // self.hop + 1 > self.FAST_WINDOWS or (eng is not None and not eng._fast):
+        if (n_dec > CHUNK or n_dec // self.hop + 1 > self.FAST_WINDOWS or (eng is not None and not eng._fast)
+                or not self._trend):  # a learning extractor (skip_trend) takes the general path
             return super().update(y, t_ns)
         timed = t_ns is not None
         t = self._no_stamps
@@ -357,7 +358,8 @@ class SubspaceFeature(Windowed):
         r, m, n = self.rank, self.extra, H.shape[0]
         Z, T, tan = np.empty((n, r + m, r)), np.empty((n, m, r)), np.empty((n, r))
         if n:
-            projected_tilts(np.ascontiguousarray(H), n, self._Lf, self._Rp, r, float(self.ref.ridge), Z, T, tan)
+            projected_tilts(np.ascontiguousarray(H), n, self._Lf, self._Rp, r, float(self.ref.ridge), Z, T, tan,
+                            self._trend)
         return T.reshape(n, m * r), Z.reshape(n, (r + m) * r), tan
 
     def from_pooled(self, pool_mean: np.ndarray) -> np.ndarray:
