@@ -14,11 +14,11 @@ The package is layered; each folder's ``__init__`` says what it holds and what i
 
 One streaming path serves every run (``detect/windowing`` over ``engine/``): plant samples → the
 numba anti-alias decimator → one ``RingBuffer`` (mirrored, every window a contiguous view, int-ns
-stamps) → the incremental Hankel in numba (sliding lag products for the correlation Hankel of the
-subspace feature, the sliding Gram of ``WindowSVD`` for the singular values) → per window the feature
-and the data Hankel's normalised σ (``hankel_sigma``) → the tests of the signature (``Monitor``) →
-the sinks (output MCAP, Rerun, Foxglove, JSON). A window that holds a NaN or inf sample is a NaN
-window: the tests skip it and the stream goes on.
+stamps) → the incremental Hankel in numba (the correlation Hankel of the subspace feature projected on
+the nominal subspaces and slid per sample, the sliding Gram of ``WindowSVD`` for the singular values)
+→ per window the feature and the data Hankel's normalised σ (``hankel_sigma``) → the tests of the
+signature (``Monitor``) → the sinks (output MCAP, Rerun, Foxglove, JSON). A window that holds a NaN or
+inf sample is a NaN window: the tests skip it and the stream goes on.
 
 The heavy modules are imported lazily so that ``import svfdi_stream`` and ``svfdi --help`` stay fast.
 """

@@ -1,5 +1,6 @@
-"""The one streaming path: numba decimator and sliding lag products against plain numpy oracles, ring
-windows equal to per-window definitions, streaming equals batch with NaN gaps and exact rebuilds."""
+"""The one streaming path: numba decimator and the sliding projected correlation Hankel against plain
+numpy oracles, ring windows equal to per-window definitions, streaming equals batch with NaN gaps and
+exact rebuilds."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from test_features import _ar2  # a lightly damped, mixed 2nd-order process
 from svfdi_stream.detect.features import SingularValueFeature, SubspaceFeature, fit_subspace_reference
 from svfdi_stream.detect.windowing import CHUNK, Decimator, anti_alias_sos
 from svfdi_stream.engine.hankel import block_hankel
-from svfdi_stream.engine.lag_products import lag_capacity, sliding_correlation_hankels
+from svfdi_stream.engine.stream_kernels import sliding_projections
 
 
 def naive_correlation_hankel(x: np.ndarray, L: int) -> np.ndarray:
@@ -28,44 +29,54 @@ def naive_correlation_hankel(x: np.ndarray, L: int) -> np.ndarray:
     return H / K
 
 
-def _kernel_windows(x: np.ndarray, L: int, K: int, hop: int, refresh: int, cuts) -> np.ndarray:
-    """Run the kernel over x cut into blocks, the history kept as the ring keeps it (the whole stream)."""
-    p = x.shape[1]
-    Qb = np.zeros((lag_capacity(L, K), 2 * L - 1, p, p))
+def _kernel_windows(x: np.ndarray, L: int, K: int, hop: int, refresh: int, cuts, Lf, Rp) -> np.ndarray:
+    """Run the column kernel over x cut into blocks, the history kept as the ring keeps it (the whole stream)."""
+    rm, r = Lf.shape[0], Rp.shape[1]
+    Fb, Gb, S = np.zeros((K + 1, rm)), np.zeros((K + 1, r)), np.zeros((rm, r))
     out, count = [], 0
     for a, b in zip([0, *cuts], [*cuts, len(x)], strict=True):
-        H = np.empty((len(x), p * L, p * L))
-        nw = sliding_correlation_hankels(np.ascontiguousarray(x[:b]), count, b - a, Qb, L, K, hop, refresh, H)
-        out.append(H[:nw])
+        Z = np.empty((len(x), rm, r))
+        nw = sliding_projections(np.ascontiguousarray(x[:b]), count, b - a, Fb, Gb, S, np.ascontiguousarray(Lf.T),
+                                 Rp, L, K, hop, refresh, Z)
+        out.append(Z[:nw])
         count = b
     return np.concatenate(out)
+
+
+def _factors(p: int, L: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return rng.standard_normal((5, p * L)), rng.standard_normal((p * L, 2))
 
 
 @settings(max_examples=20, deadline=None)
 @given(cuts=st.lists(st.integers(min_value=0, max_value=300), max_size=5, unique=True),
        hop=st.integers(min_value=1, max_value=9), refresh=st.sampled_from([0, 7, 50]))
-def test_lag_kernel_equals_the_definition_for_any_split(cuts, hop, refresh):
+def test_column_kernel_equals_the_definition_for_any_split(cuts, hop, refresh):
+    """Z = Lf H Rp slid per sample equals Lf (Yf Ypᵀ / K) Rp of every window, for any block split."""
     L, K = 3, 20
     x = _ar2(300, 2, seed=5)
-    got = _kernel_windows(x, L, K, hop, refresh, sorted(cuts))
+    Lf, Rp = _factors(2, L)
+    got = _kernel_windows(x, L, K, hop, refresh, sorted(cuts), Lf, Rp)
     N = 2 * L + K - 1
     ends = list(range(N, len(x) + 1, hop))
     assert got.shape[0] == len(ends)
-    for H, e in zip(got, ends, strict=True):
-        np.testing.assert_allclose(H, naive_correlation_hankel(x[e - N:e], L), rtol=1e-10, atol=1e-10)
+    for Z, e in zip(got, ends, strict=True):
+        np.testing.assert_allclose(Z, Lf @ naive_correlation_hankel(x[e - N:e], L) @ Rp, rtol=1e-10, atol=1e-10)
 
 
-def test_lag_kernel_counts_non_finite_samples_as_zero():
+def test_column_kernel_counts_non_finite_samples_as_zero():
     L, K = 2, 12
     x = _ar2(120, 2, seed=6)
     x[40, 1] = np.nan
     x[41, 0] = np.inf
-    got = _kernel_windows(x, L, K, 1, 25, [33, 70])
+    Lf, Rp = _factors(2, L, seed=1)
+    got = _kernel_windows(x, L, K, 1, 25, [33, 70], Lf, Rp)
     clean = np.where(np.isfinite(x).all(axis=1)[:, None], x, 0.0)
     N = 2 * L + K - 1
-    for H, e in zip(got, range(N, len(x) + 1), strict=True):
-        assert np.isfinite(H).all()
-        np.testing.assert_allclose(H, naive_correlation_hankel(clean[e - N:e], L), rtol=1e-10, atol=1e-10)
+    for Z, e in zip(got, range(N, len(x) + 1), strict=True):
+        assert np.isfinite(Z).all()
+        want = Lf @ naive_correlation_hankel(clean[e - N:e], L) @ Rp
+        np.testing.assert_allclose(Z, want, rtol=1e-10, atol=1e-10)
 
 
 @pytest.mark.parametrize("q", [1, 3, 10])
@@ -106,7 +117,7 @@ def _subspace(ref, hop=3):
 
 
 def test_ring_windows_equal_the_per_window_definition(stream):
-    """Every window from the sliding lag products equals the plain H = Yf Ypᵀ / K of its samples."""
+    """Every window from the sliding projected columns equals the plain H = Yf Ypᵀ / K of its samples."""
     y, ref = stream
     f = _subspace(ref)
     f.refresh = 97  # several exact rebuilds in the run
@@ -185,7 +196,7 @@ def test_large_blocks_are_cut_to_the_ring(stream):
 
 def test_projected_tilts_equal_the_plain_formulas():
     """The numba tilt (through the SVD of Y) against the textbook X Yᵀ (Y Yᵀ + ε² I)⁻¹ and svd(X Y⁻¹)."""
-    from svfdi_stream.engine.lag_products import projected_tilts
+    from svfdi_stream.engine.stream_kernels import projected_tilts
 
     rng = np.random.default_rng(11)
     n, nH, r, m, ridge = 6, 12, 3, 4, 0.3
@@ -210,7 +221,7 @@ def test_projected_tilts_equal_the_plain_formulas():
 def test_projected_tilts_jacobi_equals_lapack_at_other_shapes(r, m):
     """The Jacobi SVDs against LAPACK on the default shape (r 8, m 16), on m < r and on r = 1; a graded Y
     (condition number 1e6) keeps its small singular values' relative accuracy."""
-    from svfdi_stream.engine.lag_products import projected_tilts
+    from svfdi_stream.engine.stream_kernels import projected_tilts
 
     rng = np.random.default_rng(r * 100 + m)
     n, nH, ridge = 5, 3 * (r + m), 0.3

@@ -4,7 +4,7 @@
   window every ``hop`` decimated samples, each with ``hankel_sigma`` (the data Hankel's normalised σ from
   ``WindowSVD``); NaN/inf make NaN windows, not errors.
 - ``features``: per-window features (the paper's normalised singular values from ``WindowSVD``; the
-  subspace tilt of a CVA-weighted correlation Hankel from the engine's sliding lag products).
+  subspace tilt of a CVA-weighted correlation Hankel, projected and slid per sample by the engine).
 - ``process``: the process-plant feature (T² and SPE of Hankel-stacked standardised samples against a
   nominal PCA model) and the channels an alarm names.
 - ``autoconfig``: the Hankel configuration chosen from nominal data, with its reason.

@@ -20,8 +20,9 @@ The choices (symbols as in :mod:`svfdi_stream.detect.features`):
   decimated nominal samples, so a few hundred samples still give enough windows).
 - hop: one second of data (``DEFAULT_HOP_S``; at least one decimated sample): a window ends every
   second, so alarms come as soon as the evidence does and the trends move smoothly; the overlap of
-  windows is accounted for in the calibration. The windows cost O(L² p²) each (sliding lag products,
-  :mod:`svfdi_stream.engine.lag_products`), not O(K), which is what makes the short hop affordable.
+  windows is accounted for in the calibration. The windows cost O(pL r) per sample and nothing per
+  window (the projected correlation Hankel slid per sample, :mod:`svfdi_stream.engine.stream_kernels`),
+  not O(K), which is what makes the short hop affordable.
 - rank r: for the subspace, the largest gap among the leading canonical correlations of the nominal
   CVA-weighted Hankel; for the singular values, 2 per spectral peak (at most pL).
 """

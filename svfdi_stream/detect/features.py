@@ -25,9 +25,10 @@ many windows, passed to ``from_pooled``, gives the unregularised feature of all 
 which is what the isolation's drift estimate uses.
 
 Both read their windows from the one streaming path of :mod:`svfdi_stream.detect.windowing` (numba
-decimator → ring buffer → windows every ``hop`` decimated samples): the subspace feature from sliding
-lag products (:mod:`svfdi_stream.engine.lag_products`: O(L p²) per sample, O(L² p²) to assemble a window's
-H, independent of K; exact rebuild every ``refresh`` samples), the singular values from ``WindowSVD``.
+decimator → ring buffer → windows every ``hop`` decimated samples): the subspace feature from its
+Z = [U0 U0⊥]ᵀ Wf H Wpᵀ V0 slid per sample (:mod:`svfdi_stream.engine.stream_kernels`: each new Hankel
+column projected on both sides, O(pL (2r + m)) per sample, nothing per window, independent of K; exact
+re-sum every ``refresh`` samples), the singular values from ``WindowSVD``.
 Every window also carries ``hankel_sigma`` (the data Hankel's normalised σ_1..σ_r, whatever the
 feature), and a window holding a NaN or inf sample is a row of NaN. Any split of the input into blocks
 gives the same windows, to round-off.
@@ -49,13 +50,13 @@ from svfdi_stream.detect.windowing import (
     positive_int,
     samples,
 )
-from svfdi_stream.engine.lag_products import (
-    lag_capacity,
+from svfdi_stream.engine.stream_kernels import (
     lag_history,
     projected_tilts,
-    sliding_correlation_hankels,
+    sliding_projections,
     solve_tilt,
     subspace_block,
+    tilts,
 )
 from svfdi_stream.engine.window_svd import WindowSVD
 from svfdi_stream.errors import ConfigError, DataError, SvfdiError
@@ -264,8 +265,12 @@ class SubspaceFeature(Windowed):
         # Z = [U0 U0⊥]ᵀ Wf H Wpᵀ V0 = (Ubigᵀ Wf) H (Wpᵀ V0): fold the fixed factors once
         self._Lf = np.ascontiguousarray(self._Ubig.T @ reference.Wf)
         self._Rp = np.ascontiguousarray(reference.Wp.T @ reference.V0)
-        # sliding lag products Q_ℓ(m), ℓ = 1..2L-1, at the last L + K + 1 positions (engine.lag_products)
-        self._Qb = np.zeros((lag_capacity(self.rows, self.cols), 2 * self.rows - 1, channels, channels))
+        # Z = Lf H Rp slid per sample: the projected columns f = Lf yf, g = Rpᵀ yp of the last K + 1
+        # columns and their sum S over the last K (engine.stream_kernels.sliding_projections)
+        self._LfT = np.ascontiguousarray(self._Lf.T)
+        self._Fb = np.zeros((self.cols + 1, self.rank + self.extra))
+        self._Gb = np.zeros((self.cols + 1, self.rank))
+        self._S = np.zeros((self.rank + self.extra, self.rank))
         self.refresh = max(4096, 4 * (self.rows + self.cols))
         self._fast: tuple[np.ndarray, ...] | None = None  # work space of the one-call path (``update``)
         self._no_stamps = np.empty(0, np.int64)
@@ -281,7 +286,7 @@ class SubspaceFeature(Windowed):
 
     def update(self, y: np.ndarray, t_ns: np.ndarray | None = None) -> np.ndarray:
         """As :meth:`Windowed.update`; a block of at most one ring piece that ends at most ``FAST_WINDOWS``
-        windows (a live block) runs in one compiled call (:func:`~svfdi_stream.engine.lag_products.subspace_block`:
+        windows (a live block) runs in one compiled call (:func:`~svfdi_stream.engine.stream_kernels.subspace_block`:
         the same kernels in the same order, so the same windows to the bit)."""
         y = samples(y, self.channels)
         q = self._dec.factor
@@ -297,15 +302,15 @@ class SubspaceFeature(Windowed):
                 raise DataError(f"t_ns must have shape ({y.shape[0]},), got {t.shape}", field="t_ns")
         if self._fast is None:
             self._fast = self._fast_buffers()
-        zb, lo, H, Z, T, tan, energy, bad, ends, end_t, hs = self._fast
+        zb, lo, Z, T, tan, energy, bad, ends, end_t, hs = self._fast
         dec, ring, ref = self._dec, self.ring, self.ref
         hs_on = eng is not None
         cfg, ist, fst, buf, tol = ((eng._cfg, eng._ist, eng._fst, eng._buf, eng.tol) if hs_on else
                                    self._no_engine)
         k, nw, got, got_hs = subspace_block(
             y, t, timed, dec._sos, dec._zi, dec._zi_unit, q, dec._seen, dec._state, self._mean, self._scale, zb,
-            ring._data, ring._t_ns, ring._total, self.span, self._weights, self._Qb, self.rows, self.cols,
-            self.hop, self.refresh, lo, H, self._Lf, self._Rp, self.rank, float(ref.ridge), Z, T, tan, energy,
+            ring._data, ring._t_ns, ring._total, self.span, self._weights, self._Fb, self._Gb, self._S, self.rows,
+            self.cols, self.hop, self.refresh, lo, self._LfT, self._Rp, self.rank, float(ref.ridge), Z, T, tan, energy,
             bad, ends, end_t, hs_on, cfg, ist, fst, buf, hs, tol)
         if got != nw or got_hs != nw:  # the kernels and the windowing count windows alike
             raise SvfdiError(f"internal error: the kernels gave {got} and {got_hs} windows where the ring holds "
@@ -325,22 +330,24 @@ class SubspaceFeature(Windowed):
         return T[:nw].reshape(nw, m * r).copy()
 
     def _fast_buffers(self) -> tuple[np.ndarray, ...]:
-        p, pL, r, m, nw = self.channels, self.channels * self.rows, self.rank, self.extra, self.FAST_WINDOWS
+        p, r, m, nw = self.channels, self.rank, self.extra, self.FAST_WINDOWS
         self._no_engine = (np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1), np.zeros(1), 1e-7)
-        return (np.empty((CHUNK + 1, p)), np.empty(nw, np.int64), np.empty((nw, pL, pL)), np.empty((nw, r + m, r)),
+        return (np.empty((CHUNK + 1, p)), np.empty(nw, np.int64), np.empty((nw, r + m, r)),
                 np.empty((nw, m, r)), np.empty((nw, r)), np.empty(nw), np.empty(nw, np.bool_),
                 np.empty(nw, np.int64), np.empty(nw, np.int64), np.empty((nw, max(self.hankel_rank, 1))))
 
     def _windows(self, x: np.ndarray, lo: np.ndarray, count: int, n_new: int
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        pL, n = self.channels * self.rows, len(lo)
-        H = np.empty((n, pL, pL))
-        got = sliding_correlation_hankels(x, count, n_new, self._Qb, self.rows, self.cols, self.hop,
-                                          self.refresh, H)
+        n, r, m = len(lo), self.rank, self.extra
+        Z, T, tan = np.empty((n, r + m, r)), np.empty((n, m, r)), np.empty((n, r))
+        got = sliding_projections(x, count, n_new, self._Fb, self._Gb, self._S, self._LfT, self._Rp, self.rows,
+                                  self.cols, self.hop, self.refresh, Z)
         if got != n:  # the kernel and the windowing count windows alike
-            raise SvfdiError(f"internal error: the lag-product kernel gave {got} windows where the ring holds {n} "
+            raise SvfdiError(f"internal error: the column kernel gave {got} windows where the ring holds {n} "
                              "(a bug in svfdi-stream; please report it with the recording)")
-        return self._features(H)
+        if n:
+            tilts(Z, n, r, float(self.ref.ridge), T, tan)
+        return T.reshape(n, m * r), Z.reshape(n, (r + m) * r), tan
 
     def _window(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One window from its samples (the plain definition: H = Yf Ypᵀ / K)."""
@@ -352,7 +359,7 @@ class SubspaceFeature(Windowed):
         """Tilt, pool vector and angle tangents of correlation Hankels H (n, pL, pL), one numba call.
 
         With Z = [U0 U0⊥]ᵀ Wf H Wpᵀ V0, Y = Z[:r], X = Z[r:]: the tilt X Yᵀ (Y Yᵀ + ε² I)⁻¹ (through the
-        SVD of Y) and the singular values of X Y⁻¹ (:func:`~svfdi_stream.engine.lag_products.projected_tilts`).
+        SVD of Y) and the singular values of X Y⁻¹ (:func:`~svfdi_stream.engine.stream_kernels.projected_tilts`).
         """
         r, m, n = self.rank, self.extra, H.shape[0]
         Z, T, tan = np.empty((n, r + m, r)), np.empty((n, m, r)), np.empty((n, r))

@@ -3,7 +3,7 @@
 Symbols: ``p`` channels, ``Q`` decimation factor, ``N`` (``span``) decimated samples per window, ``hop``
 decimated samples between window ends, ``L`` block rows, ``r`` rank.
 
-1. :class:`Decimator` (numba, :func:`svfdi_stream.engine.lag_products.sos_decimate`): Chebyshev
+1. :class:`Decimator` (numba, :func:`svfdi_stream.engine.stream_kernels.sos_decimate`): Chebyshev
    anti-alias low-pass with its state kept between blocks, every Q-th sample.
 2. The decimated samples are standardised with the nominal mean and scale and pushed into one
    :class:`~svfdi_stream.engine.ring.RingBuffer` (mirrored storage: every window and the history a kernel
@@ -11,8 +11,8 @@ decimated samples between window ends, ``L`` block rows, ``r`` rank.
    decimated samples' time stamps: int ns when the caller passes them, else their input index.
 3. Windows end at every ``hop``-th decimated sample once ``N`` have been seen since the last reset
    (counted in samples, so any split of the input into blocks gives the same windows). Each feature
-   computes its windows from the ring (the subspace feature from sliding lag products, no per-window
-   rebuild; the singular values from the ``WindowSVD`` engine), and every window also carries
+   computes its windows from the ring (the subspace feature from its projected correlation Hankel slid
+   per sample, no per-window rebuild; the singular values from the ``WindowSVD`` engine), and every window also carries
    ``hankel_sigma``: the r largest singular values of its pL × (N - L + 1) data Hankel, divided by the
    window's energy ‖H‖_F, computed by ``WindowSVD`` on the same decimated samples.
 4. A window holding a NaN or inf sample (input, after the anti-alias filter) is a row of NaN in the
@@ -21,7 +21,7 @@ decimated samples between window ends, ``L`` block rows, ``r`` rank.
 The input is cut into pieces of at most ``CHUNK`` decimated samples so the ring (capacity ``N`` +
 history + ``CHUNK``) always still holds every window a piece ends. A block of the subspace feature that
 is one piece and ends few windows (a live block) runs steps 1-4 in one compiled call
-(:func:`svfdi_stream.engine.lag_products.subspace_block`, the same kernels in the same order as here).
+(:func:`svfdi_stream.engine.stream_kernels.subspace_block`, the same kernels in the same order as here).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
-from svfdi_stream.engine.lag_products import sos_decimate, window_energy
+from svfdi_stream.engine.stream_kernels import sos_decimate, window_energy
 from svfdi_stream.engine.ring import RingBuffer
 from svfdi_stream.engine.window_svd import WindowSVD
 from svfdi_stream.errors import ConfigError, DataError
