@@ -347,7 +347,7 @@ class SubspaceFeature(Windowed):
             raise SvfdiError(f"internal error: the column kernel gave {got} windows where the ring holds {n} "
                              "(a bug in svfdi-stream; please report it with the recording)")
         if n:
-            tilts(Z, n, r, float(self.ref.ridge), T, tan)
+            tilts(Z, n, r, float(self.ref.ridge), T, tan, self._trend)
         return T.reshape(n, m * r), Z.reshape(n, (r + m) * r), tan
 
     def _window(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -251,13 +251,13 @@ def projected_tilts(H, n, Lf, Rp, r, ridge, Z, T, tan, want_tan=True):
     """
     for w in range(n):
         Z[w] = Lf @ (H[w] @ Rp)
-    tilts(Z, n, r, ridge, T, tan)
+    tilts(Z, n, r, ridge, T, tan, want_tan)
 
 
 @njit(**JIT)
-def tilts(Z, n, r, ridge, T, tan):
+def tilts(Z, n, r, ridge, T, tan, want_tan=True):
     """The tilt T and the tangents of windows w < n from their Z (as ``projected_tilts``, whose second half
-    this is); Z : (≥ n, r + m, r)."""
+    this is, ``want_tan`` too); Z : (≥ n, r + m, r)."""
     rm = Z.shape[1]
     m = rm - r
     W = np.empty((r, r))  # Y, rotated into U S
@@ -400,7 +400,7 @@ def subspace_block(y, t, timed, sos, zi, zi_unit, q, seen, dstate, mean, scale, 
     window_energy(x, lo[:nw], weights, energy, bad)
     got = sliding_projections(x, total, k, Fb, Gb, S, LfT, Rp, L, K, hop, refresh, Z)
     if got == nw and nw > 0:
-        tilts(Z, nw, r, ridge, T, tan)
+        tilts(Z, nw, r, ridge, T, tan, True)
     got_hs = nw
     if hs_on:
         got_hs = update_packed(z[:k], cfg, ist, fst, buf, hs, tol)
