@@ -2,7 +2,8 @@
 
 The kernels live in svfdi_stream/engine/; a move of their module, a kernel without cache=True or a
 signature that changes from run to run would make every CLI call compile again (seconds each). When the
-engine does compile, it says so once on stderr (numba's compile event, which follows a cache miss)."""
+engine does compile, it says so once on stderr when that is a terminal (numba's compile event, which
+follows a cache miss), and never on captured or piped stderr, which tests and pipelines read."""
 
 from __future__ import annotations
 
@@ -41,10 +42,8 @@ def test_engine_kernels_load_from_the_cache_in_a_second_process():
     assert second, "no engine kernel ran"
     misses = {name: miss for name, (hit, miss) in second.items() if miss}
     assert misses == {}, f"kernels compiled again instead of loaded from the cache: {misses}"
-    # the notice appears exactly when the entry kernel was compiled, not when it was loaded
-    assert (COMPILE_NOTICE in err1) == (first["update_packed"][1] > 0), err1
-    assert err1.count(COMPILE_NOTICE) <= 1
-    assert COMPILE_NOTICE not in err2, err2
+    # stderr is a pipe here: no compile notice, whether the first run compiled or loaded
+    assert COMPILE_NOTICE not in err1 + err2, (first, err1, err2)
 
 
 TINY = """

@@ -77,7 +77,8 @@ from svfdi_stream.errors import ConfigError, DataError
 
 __all__ = ["EngineState", "WindowSVD"]
 
-#: What is said on stderr when the fast engine has to be compiled (no usable entry in numba's cache).
+#: What is said on stderr, when it is a terminal, if the fast engine has to be compiled (no usable entry in
+#: numba's cache); pipelines and captured output stay as they were.
 COMPILE_NOTICE = "svfdi: compiling the engine for this machine (first run only, up to a minute)"
 _engine_called = False  # the fast kernel has been called in this process (its cache lookup is done)
 
@@ -101,6 +102,13 @@ def _compile_notice(dispatcher, message: str = COMPILE_NOTICE):
 
     with event.install_listener("numba:compile", Notice()):
         yield
+
+
+def _stderr_is_terminal() -> bool:
+    try:
+        return bool(sys.stderr is not None and sys.stderr.isatty())
+    except (AttributeError, ValueError):  # replaced by an object without isatty, or closed
+        return False
 
 
 @dataclass(frozen=True)
@@ -323,10 +331,10 @@ class WindowSVD:
         return out
 
     def _first_fast_update(self, y: np.ndarray, out: np.ndarray) -> int:
-        """The process's first call of the kernel: says so on stderr if it has to be compiled."""
+        """The process's first call of the kernel: says so on a terminal's stderr if it has to be compiled."""
         global _engine_called
         kern = self._kern
-        with _compile_notice(kern.update_packed):
+        with _compile_notice(kern.update_packed) if _stderr_is_terminal() else contextlib.nullcontext():
             written = kern.update_packed(y, self._cfg, self._ist, self._fst, self._buf, out, self.tol)
         _engine_called = True
         return written
