@@ -46,7 +46,9 @@ def tridiagonalize(G, W, d, e, v, w):
     W (n × n) is work space (overwritten with the reduced trailing blocks); v, w are work vectors (n).
     """
     n = G.shape[0]
-    W[:, :] = G
+    for i in range(n):
+        for j in range(n):
+            W[i, j] = G[i, j]
     for k in range(n - 2):
         m = n - k - 1  # length of the column below the diagonal
         d[k] = W[k, k]
@@ -237,7 +239,7 @@ def sigma_error(lam_hat, delta):
     return min(np.sqrt(delta), delta / (np.sqrt(lh) + np.sqrt(lo) + 1e-300))
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def gram_top(G, k, fro_g, W, wv, cnt, lam, warm):
     """λ̂_1..λ̂_k of G (largest first) into lam; returns δ (without e_G) for ‖G‖_F = fro_g.
 
@@ -264,7 +266,7 @@ def gram_top(G, k, fro_g, W, wv, cnt, lam, warm):
     return dense_bound(n, fro_g, tn, width)
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def gram_top_vectors(G, k, fro_g, lam, U):
     """λ̂_1..λ̂_k and their eigenvectors (columns of U, n × k) by LAPACK's eigh; returns δ (without e_G).
 
@@ -275,7 +277,8 @@ def gram_top_vectors(G, k, fro_g, lam, U):
     ev, vec = np.linalg.eigh(G)
     for j in range(k):
         lam[j] = ev[n - 1 - j]
-        U[:, j] = vec[:, n - 1 - j]
+        for i in range(n):
+            U[i, j] = vec[i, n - 1 - j]
     tn = max(abs(ev[0]), abs(ev[n - 1]))
     return dense_bound(n, fro_g, tn, 4.0 * EPS * tn)
 
