@@ -262,10 +262,7 @@ class AccumulatedGLR:
         if w.shape[0] <= _CHUNK:
             out, self.last_length, self.last_group = self._update(w)
             return out
-        parts = [self._update(w[a:a + _CHUNK]) for a in range(0, w.shape[0], _CHUNK)]
-        if len(parts) == 1:
-            out, self.last_length, self.last_group = parts[0]
-            return out
+        parts = [self._update(w[a:a + _CHUNK]) for a in range(0, w.shape[0], _CHUNK)]  # two or more
         self.last_length = np.concatenate([p[1] for p in parts])
         self.last_group = np.concatenate([p[2] for p in parts])
         return np.concatenate([p[0] for p in parts])

@@ -390,7 +390,7 @@ class Monitor:
         h = self._hist
         off = int(h.total > self._history)  # row 0 then only holds the sum before the kept windows
         held = len(h)
-        lo = (h.total - 1) % h.capacity + h.capacity + 1 - held
+        lo = h._end() - held  # the ring's first held row in its mirrored storage
         row = np.empty(h.channels)
         first, last, count, covered = pool_since(h._data, h._t_ns, lo, off, held, 0 if onset_ns is None else onset_ns,
                                                  onset_ns is not None, self._window_ns, row)
