@@ -166,7 +166,7 @@ def test_learning_extractor_gives_the_same_features_and_pools_without_trend_or_h
 
 
 def test_quadratic_form_equals_the_three_operand_einsum():
-    from svfdi_stream.detect.signature import quadratic_form
+    from svfdi_stream.detect.comparator import quadratic_form
 
     rng = np.random.default_rng(3)
     E, A = rng.standard_normal((200, 30)), rng.standard_normal((30, 30))

@@ -25,7 +25,7 @@ import numpy as np
 
 from svfdi_stream.errors import ConfigError
 
-__all__ = ["Omnibus", "DirectionalGLR", "Cusum", "DirectionalCusum", "Thresholded", "AlarmState", "Transition"]
+__all__ = ["Omnibus", "quadratic_form", "DirectionalGLR", "Cusum", "DirectionalCusum", "Thresholded", "AlarmState", "Transition"]
 
 
 def _rows(x: np.ndarray, d: int) -> np.ndarray:
@@ -48,8 +48,14 @@ class Omnibus:
             raise ConfigError(f"precision must be {d} x {d}, got {self.precision.shape}", field="precision")
 
     def update(self, x: np.ndarray) -> np.ndarray:
-        e = _rows(x, self.mean.shape[0]) - self.mean
-        return np.sum((e @ self.precision) * e, axis=1)  # BLAS; einsum's 3-operand loop is ~10x slower
+        return quadratic_form(_rows(x, self.mean.shape[0]) - self.mean, self.precision)
+
+
+def quadratic_form(E: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """eᵢᵀ P eᵢ of every row of E (n, d) through one matrix product: the T² of live windows (``Omnibus``)
+    and of the windows a signature is calibrated on (``einsum("ij,jk,ik->i")`` would loop over n d²
+    products without BLAS, about 10x slower: the largest cost of learning a day of windows at a 1 s hop)."""
+    return np.sum((E @ P) * E, axis=1)
 
 
 class DirectionalGLR:

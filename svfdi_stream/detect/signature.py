@@ -54,7 +54,7 @@ from svfdi_stream.detect.calibration import (
     mode_memory,
     surrogate_features,
 )
-from svfdi_stream.detect.comparator import Cusum, DirectionalCusum
+from svfdi_stream.detect.comparator import Cusum, DirectionalCusum, quadratic_form
 from svfdi_stream.detect.features import (
     Decimator,
     SingularValueFeature,
@@ -86,12 +86,6 @@ __all__ = ["Signature", "FORMAT", "VERSION", "calibrate_threshold", "shrunk_cova
 
 def _arr(v: Any) -> Any:
     return v.tolist() if isinstance(v, np.ndarray) else v
-
-
-def quadratic_form(E: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """eᵢᵀ P eᵢ of every row of E (n, d) through one matrix product (``einsum("ij,jk,ik->i")`` would loop
-    over n d² products without BLAS, the largest cost of learning a day of windows at a 1 s hop)."""
-    return np.einsum("ij,ij->i", E @ P, E)
 
 
 def shrunk_covariance(X: np.ndarray, n_eff: float) -> tuple[np.ndarray, np.ndarray, float]:
