@@ -64,6 +64,18 @@ def _finite_row(x, u):
     return True
 
 
+@njit(inline="always", **JIT)
+def _project_row(x, row, M, m0, out):
+    """out += Σ_a M[m0 + a] x[row, a] (one block row of a Hankel column projected); a non-finite sample adds
+    nothing (its window is marked bad elsewhere)."""
+    if _finite_row(x, row):
+        for a in range(x.shape[1]):
+            v = x[row, a]
+            w = M[m0 + a]
+            for k in range(out.shape[0]):
+                out[k] += w[k] * v
+
+
 @njit(**JIT)
 def sliding_projections(x, count, n_new, Fb, Gb, S, LfT, Rp, L, K, hop, refresh, Z):
     """Consume the last ``n_new`` rows of ``x``; write Z = Lf H Rp of every window they end.
@@ -93,20 +105,8 @@ def sliding_projections(x, count, n_new, Fb, Gb, S, LfT, Rp, L, K, hop, refresh,
             f[:] = 0.0
             g[:] = 0.0
             for i in range(L):
-                row = c + i - xo
-                if _finite_row(x, row):
-                    for a in range(p):
-                        v = x[row, a]
-                        lf = LfT[i * p + a]
-                        for k in range(rm):
-                            f[k] += lf[k] * v
-                row = c - 1 - i - xo
-                if _finite_row(x, row):
-                    for a in range(p):
-                        v = x[row, a]
-                        rp = Rp[i * p + a]
-                        for k in range(r):
-                            g[k] += rp[k] * v
+                _project_row(x, c + i - xo, LfT, i * p, f)  # the future block row i: x(c + i)
+                _project_row(x, c - 1 - i - xo, Rp, i * p, g)  # the past block row i: x(c - 1 - i)
             old = c - K  # the column that leaves the window
             if old >= L:
                 so = old % cap
