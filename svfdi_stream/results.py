@@ -50,8 +50,9 @@ def hypothesis_text(h: Hypothesis, score_format: str = ".2f") -> str:
 @dataclass(frozen=True)
 class ModeShift:
     """One identified mode's estimated change: relative ``frequency_shift`` and ``damping_shift`` (-0.008 =
-    -0.8 %) of mode number ``mode`` (1-based, by nominal frequency ``frequency_hz``); ``score`` is the share
-    of the deviation its directions explain."""
+    -0.8 %) of mode number ``mode`` (1-based, by nominal frequency ``frequency_hz``); ``score`` is how far its
+    frequency fell below the least-fallen mode's, as a share of all the modes' falls (modes are reported by
+    it, best first; :mod:`svfdi_stream.detect.modal` says why)."""
 
     mode: int
     frequency_hz: float

@@ -29,9 +29,41 @@ the frequency and damping directions keep little of a spring drop: on chain4 und
 they span 2-8 % of a 5 % drop's noncentrality (model direction, condition-indexed precision), with the
 shape directions 28-64 % (k1, k2 least, k3, k4 most).
 
-An alarm then reports, per mode, the frequency and damping shifts of a joint least-squares fit of all
-modal directions to the deviation pooled since the onset, and the share of the deviation the mode's
-frequency and damping directions explain (``score``), best first: the moved modes, not the turned ones.
+An alarm then reports, per mode, the frequency and damping shifts of a joint fit of all modal directions
+(shapes included: a drop turns the shapes too, and without their columns the frequency columns take what
+the shapes should explain) to the deviation pooled since the onset, and ranks the modes by how far their
+frequency fell, each in units of how well the fit determines it (z_i = θ_f,i / √(G⁻¹)_ff,i, a signed
+partial statistic given every other column), best first; ``score`` is the fall below the least-fallen
+mode, max_j z_j - z_i, as a share of all the modes' falls. Why this and not the share of the deviation a
+mode's frequency and damping columns explain (the ranking before, which named one of the two most moved
+modes at the raise in 4 of 16 drops on chain4 under the ±8 °C day of ``benchmarks/environment.py`` with
+``--condition T``):
+
+- *the sign*: a loss of stiffness (or a gain of mass) can only lower every natural frequency (Rayleigh's
+  monotonicity), so the modes a damage moves most are the ones whose frequency fell most. With nominal
+  variation rejected, a common shift of all frequencies is what a temperature does and is not identified
+  (it lies along the rejected directions): the size of each mode's shift and its share of the fit carry
+  that arbitrary common part, the order of the falls hardly does. A rise (a stiffening, a lost mass)
+  ranks as the other modes falling; the signed shifts in the report still show it.
+- *the metric*: the fit is least squares in the pooled feature's own coordinates restricted to the
+  directions the precision tests (Q, the projector onto the range of the nuisance-rejecting precision
+  P'), not weighted by P' itself. P' is the inverse covariance of one window's feature over the nominal
+  data; it weights most the directions in which nominal windows barely vary, and there the first-order
+  modal model is off by more than the noise: noise-free, the modal columns fit a 5 % spring drop's pooled
+  deviation (the model's own direction) to R² 0.24-0.59 under P on chain4 learned over the day (no
+  rejection), 0.84-0.91 in Q, and under P modes 4 and 3 seem not to move where k1 and k3 move them most
+  (-1.62 %, -1.34 %). The rejection stays consistent: what P' does not test, the fit does not see.
+- *the scale*: a mode whose frequency coefficient the fit pins down poorly (close modes, a mode the shapes
+  of others nearly span) takes large values from noise alone; dividing by √(G⁻¹)_ff stops it winning by them.
+
+Measured at the raise over the 16 drops of each plant of ``benchmarks/environment.py`` (chain4,
+chain4-other; the benchmark's learning day and a second one, seed 21, with drop seeds 301+; both model-free
+signatures: q1..q4 without rejection and ``--condition T``): the first-named mode one of the two most moved
+in 119 of 128 (the share: 78), with the deviation pooled to the end of the run in 128 of 128 (the share:
+87). Without an environment (``benchmarks/carry.py``'s plants and fault seeds, 2 per spring, signatures
+learned from its nominal hour with 3 surrogate hours) it is 23 of 27 at the raise and 25 of 27 at the end
+(the share: 25 and 26; rand-clustered's k5 drop, -0.97 % on mode 5 against -0.47 % on mode 3, is named
+mode 1).
 """
 
 from __future__ import annotations
@@ -43,7 +75,8 @@ import numpy as np
 from svfdi_stream.errors import DataError, SvfdiError
 from svfdi_stream.results import ModeShift
 
-__all__ = ["ModalDirections", "modal_directions", "modal_groups", "mode_fit", "mode_list", "rank_modes", "KINDS"]
+__all__ = ["ModalDirections", "fit_metric", "modal_directions", "modal_groups", "mode_fit", "mode_list",
+           "rank_modes", "KINDS"]
 
 KINDS = ("frequency", "damping")
 STEPS = {"frequency": 0.005, "damping": 0.05, "shape": 0.02}
@@ -270,47 +303,66 @@ def modal_groups(modal: ModalDirections) -> list[list[int]]:
     return groups + fd
 
 
+#: eigenvalues of the precision below this fraction of its largest are its null space: the rejected
+#: nominal-variation directions (about 1e-17 of the largest there; the smallest tested direction of the
+#: model-free signatures of benchmarks/environment.py is at 1e-5 of it or above)
+NULL_RTOL = 1e-10
+
+
+def fit_metric(precision: np.ndarray) -> np.ndarray:
+    """Q = V Vᵀ, V the eigenvectors of the precision with eigenvalues above ``NULL_RTOL`` of its largest:
+    the orthogonal projector onto the directions the (nuisance-rejecting) precision tests, I without
+    rejection."""
+    w, V = np.linalg.eigh(0.5 * (precision + precision.T))
+    V = V[:, np.abs(w) > NULL_RTOL * np.abs(w).max()]
+    return V @ V.T
+
+
 def _normal_equations(modal: ModalDirections, precision: np.ndarray):
     """What the joint fit needs that is fixed per signature, kept for the precision it was made with (a
-    raised alarm re-ranks the modes on every window): the fit's operator (Jpᵀ P Jp + εI)⁻¹ Jpᵀ P, the
-    per-mode diagonal blocks of Jpᵀ P Jp and the column indices of each mode's frequency and damping."""
+    raised alarm re-ranks the modes on every window): the fit's operator G⁻¹ Jpᵀ Q (Q = :func:`fit_metric`
+    of the precision, G = Jpᵀ Q Jp + εI), the column indices of each mode's frequency and damping, and the
+    scale of each mode's frequency coefficient, √(G⁻¹)_ff."""
     cached = getattr(modal, "_normal", None)
     if cached is None or cached[0] is not precision:
         Jp = modal.Jp
-        PJ = precision @ Jp
-        G = Jp.T @ PJ
+        QJ = fit_metric(precision) @ Jp
+        G = Jp.T @ QJ
         G = G + 1e-9 * np.trace(G) / G.shape[0] * np.eye(G.shape[0])
         cols = np.array([modal.columns(i)[:len(KINDS)] for i in range(modal.modes)], np.int64)  # (modes, 2)
-        blocks = G[cols[:, :, None], cols[:, None, :]]  # (modes, k, k)
-        cached = (precision, np.linalg.solve(G, PJ.T), blocks, cols)
+        Gi = np.linalg.inv(G)
+        cached = (precision, Gi @ QJ.T, cols, np.sqrt(np.diag(Gi)[cols[:, 0]]))
         modal._normal = cached
     return cached[1:]
 
 
 def rank_modes(modal: ModalDirections, precision: np.ndarray, deviation: np.ndarray,
                covered: float = 1.0) -> tuple[ModeShift, ...]:
-    """Per mode the frequency / damping shift of the joint fit (over every column, shapes included) and the
-    share of the deviation its frequency and damping columns explain (the moved modes, not the turned
-    ones), best first."""
+    """Per mode the frequency / damping shift of the joint fit (over every column, shapes included), ranked
+    by how far the mode's frequency fell below the least-fallen mode's (the module docstring says why),
+    best first."""
     return mode_list(modal, *mode_fit(modal, precision, deviation), covered)
 
 
 def mode_fit(modal: ModalDirections, precision: np.ndarray, deviation: np.ndarray,
              total: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The numbers behind :func:`rank_modes`: per mode its (frequency, damping) coefficients of the joint
-    fit, (modes, 2), and its share of the deviation (``total``: ``deviation`` ᵀ P ``deviation`` when known)."""
-    fit, blocks, cols = _normal_equations(modal, precision)
-    theta = fit @ deviation
-    if total is None:
-        total = float(deviation @ precision @ deviation)
-    th = theta[cols]  # (modes, k)
-    return th, np.minimum(np.maximum(np.einsum("mi,mij,mj->m", th, blocks, th) / max(total, 1e-300), 0.0), 1.0)
+    fit, (modes, 2), and its score: with z_i = θ_f,i / √(G⁻¹)_ff,i (mode i's frequency shift in units of
+    how well the fit determines it, given every other column), the fall max_j z_j - z_i as a share of the
+    sum of those falls (zeros when no mode fell more than another). ``total`` (the deviation's energy, which
+    an earlier score was a share of) is accepted and not needed."""
+    fit, cols, scale = _normal_equations(modal, precision)
+    th = (fit @ deviation)[cols]  # (modes, 2)
+    z = th[:, 0] / scale
+    fall = z.max() - z
+    s = fall.sum()
+    return th, fall / s if s > 0 else np.zeros_like(fall)
 
 
-def mode_list(modal: ModalDirections, th: np.ndarray, share: np.ndarray, covered: float = 1.0
+def mode_list(modal: ModalDirections, th: np.ndarray, score: np.ndarray, covered: float = 1.0
               ) -> tuple[ModeShift, ...]:
     """The mode shifts of :func:`mode_fit`, best first."""
-    order = np.argsort(-share, kind="stable").tolist()
-    f, sh = modal.frequency_hz.tolist(), share.tolist()
+    order = np.argsort(-score, kind="stable").tolist()
+    f, sh = modal.frequency_hz.tolist(), score.tolist()
     tf, td = (th[:, 0] / covered).tolist(), (th[:, 1] / covered).tolist()
     return tuple(ModeShift(i + 1, f[i], tf[i], td[i], sh[i]) for i in order)
