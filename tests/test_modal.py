@@ -13,6 +13,7 @@ import pytest
 from svfdi_stream.detect.accumulate import power_diagnostics
 from svfdi_stream.detect.monitor import Monitor
 from svfdi_stream.detect.signature import Signature
+from svfdi_stream.models.environment import parse_environment
 from svfdi_stream.models.plants import get_plant
 from svfdi_stream.models.simulate import Fault, simulate
 
@@ -108,31 +109,41 @@ def test_realised_false_alarm_rate_is_within_a_factor_two_of_the_target():
 
 
 def test_rank_modes_keeps_its_normal_equations_per_precision():
-    """The joint fit's P Jp and Jpᵀ P Jp are kept between calls, but only for the precision they came from."""
+    """The joint fit's operator is kept between calls, but only for the precision it came from; the fit is
+    least squares in the directions the precision tests (all of them for a full-rank one, the complement of
+    the rejected ones for a projected one), and the mode whose frequency fell most, in units of the fit's
+    scale, comes first."""
     import numpy as np
 
     from svfdi_stream.detect.modal import ModalDirections, rank_modes
+    from svfdi_stream.detect.nuisance import project_precision
 
     rng = np.random.default_rng(7)
     d, n = 12, 3
     modal = ModalDirections(np.array([0.3, 0.6, 0.9]), np.full(n, 0.005), rng.standard_normal((d, 2 * n)),
                             rng.standard_normal((d, 2 * n)), "test")
     A = rng.standard_normal((d, d))
+    N = rng.standard_normal((d, 2))
     P1, P2 = A @ A.T + d * np.eye(d), np.eye(d)
-    e = modal.Jp @ np.array([0.0, 0.0, 2.0, 0.1, 0.0, 0.0]) + 0.01 * rng.standard_normal(d)
+    P3 = project_precision(P1, N)
+    e = modal.Jp @ np.array([-0.1, 0.0, -2.0, 0.1, -0.5, 0.0]) + 0.01 * rng.standard_normal(d)
 
-    def plain(P):
-        G = modal.Jp.T @ P @ modal.Jp
+    def plain(Q):  # least squares of e on Jp in the metric Q, from the definition
+        G = modal.Jp.T @ Q @ modal.Jp
         G = G + 1e-9 * np.trace(G) / G.shape[0] * np.eye(G.shape[0])
-        return np.linalg.solve(G, modal.Jp.T @ P @ e)
+        return np.linalg.solve(G, modal.Jp.T @ Q @ e), np.linalg.inv(G)
 
-    for P in (P1, P1, P2, P1):  # the second P1 from the cache, P2 and the last P1 recomputed
-        got = rank_modes(modal, P, e)
-        theta = plain(P)
-        assert got[0].mode == 2
+    Q3 = np.eye(d) - N @ np.linalg.solve(N.T @ N, N.T)  # the projector off the rejected directions
+    for P, Q in ((P1, np.eye(d)), (P1, np.eye(d)), (P2, np.eye(d)), (P3, Q3), (P1, np.eye(d))):
+        got = rank_modes(modal, P, e)  # the second P1 from the cache, the others recomputed
+        theta, Gi = plain(Q)
+        z = theta[0::2] / np.sqrt(np.diag(Gi)[0::2])  # each frequency shift in units of its fit's scale
+        assert [m.mode for m in got] == (np.argsort(z) + 1).tolist()
         by_mode = {m.mode: m for m in got}
-        assert np.allclose([by_mode[i + 1].frequency_shift for i in range(n)], theta[0::2], rtol=1e-10, atol=1e-12)
-        assert np.allclose([by_mode[i + 1].damping_shift for i in range(n)], theta[1::2], rtol=1e-10, atol=1e-12)
+        assert np.allclose([by_mode[i + 1].frequency_shift for i in range(n)], theta[0::2], rtol=1e-8, atol=1e-10)
+        assert np.allclose([by_mode[i + 1].damping_shift for i in range(n)], theta[1::2], rtol=1e-8, atol=1e-10)
+        assert np.allclose([by_mode[i + 1].score for i in range(n)], (z.max() - z) / (z.max() - z).sum())
+    assert got[0].mode == 2 and got[-1].mode == 1
 
 
 def test_shape_directions_keep_a_spring_drop_visible_past_a_rejected_uniform_stiffness_change():
@@ -158,3 +169,31 @@ def test_shape_directions_keep_a_spring_drop_visible_past_a_rejected_uniform_sti
     for j, name in enumerate(sig.directions.parameters):
         with_shapes, without = captured(modal.J, J[:, j]), captured(modal.J[:, fd], J[:, j])
         assert with_shapes > 0.5 and with_shapes > 2 * without, (name, with_shapes, without)
+
+
+@pytest.mark.parametrize("spring, moved", [("k1", 4), ("k4", 2)])
+def test_the_mode_a_drop_moves_most_is_named_first_under_a_temperature_cycle(cond_modal_sig, spring, moved):
+    # chain4 under a compressed (1 h) ±8 °C cycle, every spring -0.4 %/°C, T a condition channel, no model:
+    # k1 -5 % moves mode 4 by -1.62 % (the others -0.46, -0.30, -0.18 %), k4 -5 % mode 2 by -1.38 % (mode 3
+    # -0.95 %). The share of the deviation a mode's frequency and damping columns explain (the ranking before)
+    # named mode 3 for k1 on this seed; on seeds 52-54 it named the most moved mode at the raise in 1 of 6, the
+    # falls in 5 of 6 (the sixth, k1 on seed 54: mode 1, the second most moved) and at the end of the run 6 of 6
+    sig, env = cond_modal_sig
+    true = PLANT.modes().frequency_hz
+    run = simulate(PLANT, duration_s=1500, rate_hz=20, seed=52, environment=parse_environment(env + ",start=0.3"),
+                   fault=Fault(spring, -0.05, 600.0))
+    mon = Monitor(sig)
+    mon.update(run.y, run.t_ns)
+    after = [a for a in mon.summary(0)["alarms"] if a["raised_s"] >= 600]
+    assert after, "the drop was not detected"
+    for modes in (after[0]["modes_at_raise"], after[0]["modes"]):
+        assert np.argmin(np.abs(true - modes[0]["frequency_hz"])) + 1 == moved, modes
+
+
+@pytest.fixture(scope="module")
+def cond_modal_sig():
+    env = "daily=8,period=1,coef=springs:-0.4%,record=T"
+    nom = simulate(PLANT, duration_s=4 * 3600, rate_hz=20, seed=51, environment=parse_environment(env))
+    sig = Signature.learn(nom.y, rate_hz=20, channels=nom.channels, conditions=("T",), surrogate_hours=1)
+    assert sig.modal is not None and sig.modal.modes == 4 and sig.variation is not None
+    return sig, env
