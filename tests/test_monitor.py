@@ -166,3 +166,53 @@ def test_pool_since_an_onset_is_the_mean_of_those_windows_also_past_the_history(
                 want = starts[0] if starts else (ends[0] if ends else last)
             assert first == want and count == last - first + 1
             np.testing.assert_allclose(mean, kept_pool[first:last + 1].mean(axis=0), rtol=1e-9, atol=1e-12)
+
+
+def _fault_then_nominal_with_gaps(k2_run):
+    """The k2 run, then 600 s of nominal data (the alarm clears), with NaN and inf samples in both parts."""
+    tail = simulate(PLANT, duration_s=600, seed=305)
+    y = np.vstack([k2_run.y, tail.y])
+    t = np.concatenate([k2_run.t_ns, tail.t_ns + k2_run.t_ns[-1] + (k2_run.t_ns[1] - k2_run.t_ns[0])])
+    rate = int(round(k2_run.rate_hz))
+    y[100 * rate:100 * rate + 7, 1] = np.nan  # while clear
+    y[400 * rate, 2] = np.inf  # while raised
+    y[1000 * rate:1000 * rate + 3, 0] = np.nan  # after the clear
+    return y, t
+
+
+@pytest.mark.parametrize("cuts", ["live", "random"])
+def test_compiled_clear_windows_equal_the_python_loop(signature, k2_run, cuts):
+    """While the alarm is clear the accumulated test, the history and the alarm state run in one compiled call
+    per block (``clear_windows.clear_block``); the Python loop over every window is its oracle: the same
+    windows, alarms, scores and events, statistics to round-off (the compiled T² sums in another order)."""
+    y, t = _fault_then_nominal_with_gaps(k2_run)
+    if cuts == "live":
+        edges = list(range(0, len(t), 100)) + [len(t)]
+    else:
+        rng = np.random.default_rng(11)
+        edges = [0, *np.sort(rng.choice(len(t), size=60, replace=False)).tolist(), len(t)]
+    runs = []
+    for fast in (True, False):
+        mon = Monitor(signature)
+        assert mon._fast_clear  # a version-2 signature: the compiled path is the default
+        mon._fast_clear = fast
+        ups = [mon.update(y[i:j], t[i:j]) for i, j in zip(edges[:-1], edges[1:], strict=True)]
+        runs.append((mon, ups))
+    (fast, a), (slow, b) = runs
+    cat = lambda ups, k: np.concatenate([getattr(u.windows, k) for u in ups])  # noqa: E731
+    for k in ("t_ns", "index", "alarm"):
+        np.testing.assert_array_equal(cat(a, k), cat(b, k))
+    np.testing.assert_allclose(cat(a, "statistic"), cat(b, "statistic"), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(cat(a, "scores"), cat(b, "scores"), rtol=1e-9, atol=1e-12)
+    ev = lambda ups: [(e.kind, e.t_ns, e.window, e.onset_ns) for u in ups for e in u.events]  # noqa: E731
+    assert ev(a) == ev(b)
+    kinds = [e[0] for e in ev(a)]
+    assert "raised" in kinds and "cleared" in kinds  # both states were crossed
+    assert fast.nan_windows == slow.nan_windows > 0
+    assert np.isnan(cat(a, "statistic")).any()
+    _assert_close(fast.summary(0), slow.summary(0))
+    for k in ("omnibus", "accumulated"):
+        np.testing.assert_allclose(fast.last_ratios[k], slow.last_ratios[k], rtol=1e-12, atol=0)
+    assert fast._state.count == slow._state.count and fast._hist.total == slow._hist.total
+    np.testing.assert_array_equal(fast._hist.times(), slow._hist.times())
+    np.testing.assert_allclose(fast._hist.view(), slow._hist.view(), rtol=1e-12, atol=1e-12)

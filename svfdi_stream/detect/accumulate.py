@@ -271,18 +271,27 @@ class AccumulatedGLR:
         """The means since each candidate onset from differences of cumulative sums; per hypothesis the
         best length by g (the evidence is increasing in g for a fixed dimension), then the evidence of
         those only: one compiled call (:func:`_scan`)."""
-        n, H = w.shape[0], self._longest
+        n = w.shape[0]
         best, blen, bgrp = np.empty(n), np.empty(n, np.int64), np.empty(n, np.int64)
         if n == 0:
             return best, blen, bgrp
-        if self._pos + n > self._buf.shape[0]:  # move the last H sums to the front
-            self._buf[:H] = self._buf[self._pos - H:self._pos]
-            self._pos = H
+        self._room(n)
         _scan(self._buf, self._pos, np.ascontiguousarray(w), self.lengths, self._var, self._gstart, self._gcols,
               self._dims, self._count, best, blen, bgrp)
+        self._advance(n)
+        return best, blen, bgrp
+
+    def _room(self, n: int) -> None:
+        """Make room for n <= ``_CHUNK`` new rows of sums after ``_pos`` (move the last H sums to the front)."""
+        if self._pos + n > self._buf.shape[0]:
+            H = self._longest
+            self._buf[:H] = self._buf[self._pos - H:self._pos]
+            self._pos = H
+
+    def _advance(self, n: int) -> None:
+        """n windows were scanned into the buffer from ``_pos`` (by ``_scan``, here or in the monitor)."""
         self._pos += n
         self._count += n
-        return best, blen, bgrp
 
     def to_json(self) -> dict:
         return {"groups": self.groups, "lengths": self.lengths.tolist(), "lrv": self.lrv.tolist(),

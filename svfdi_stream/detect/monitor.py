@@ -32,7 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from svfdi_stream.detect.accumulate import AccumulatedGLR, whitening
+from svfdi_stream.detect.accumulate import _CHUNK, AccumulatedGLR, whitening
+from svfdi_stream.detect.clear_windows import clear_block
 from svfdi_stream.detect.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus
 from svfdi_stream.detect.isolation import hypotheses, parameter_scores
 from svfdi_stream.detect.modal import mode_fit, mode_list
@@ -166,6 +167,9 @@ class Monitor:
                                     cap=c.get("cap"))
             self._h_cusum = float(c["threshold"])
         self._state = AlarmState(raise_windows=raise_windows, clear_windows=clear_windows, clear_ratio=clear_ratio)
+        # windows of the accumulated test while the alarm is clear: one compiled call per block (False: the
+        # Python loop for every window, the oracle of the tests)
+        self._fast_clear = self._acc is not None
         # per signature parameter, its column in the directions (-1: none), for the per-window scores
         names = () if self._dirs is None else tuple(self._dirs.parameters)
         self._score_cols = np.array([names.index(p) if p in names else -1 for p in signature.parameters], np.int64)
@@ -263,6 +267,25 @@ class Monitor:
         t_end = t_ns[ends]
         self._samples_since_reset += y.shape[0]
         pools = self._feature.pool
+        rows = pools if offsets is None else np.hstack([pools, offsets])  # the history's rows
+        if self._hist is None:
+            self._hist = RingBuffer(channels=rows.shape[1], capacity=self._history + 1)
+            self._pool_dim = pools.shape[1]
+            self._cum = np.zeros(rows.shape[1])
+        q_scores = np.zeros((n, q)) if q else None
+        alarm = np.empty(n, bool)
+        events: list[AlarmEvent] = []
+        if self._fast_clear and n <= _CHUNK:
+            # the tests of every window, and the windows before the first raise, in one compiled call
+            good, stat_o, acc, lengths, ratio, start, n_good = self._clear_run(feats, rows, t_end)
+            self._nan_windows += n - n_good
+            per_test = {"omnibus": stat_o, "accumulated": acc}
+            alarm[:start] = False
+            if q_scores is not None and n_good < n:  # a bad window repeats the last window's scores
+                for i in np.flatnonzero(~good[:start]):
+                    q_scores[i] = q_scores[i - 1] if i else np.nan
+            return self._windows_from(start, t_end, rows, good, ratio, acc, lengths, None, None, q_scores, alarm,
+                                      events, per_test)
         # a window that held a NaN or inf sample is a gap: its statistics are NaN, the tests skip it
         good = np.isfinite(feats).all(axis=1)
         n_good = int(np.count_nonzero(good))
@@ -286,7 +309,6 @@ class Monitor:
         else:
             stat_o = spread(self._omnibus.update(fg) / self._h_omni)
         ratio = stat_o.copy()
-        scores = np.zeros((n, q)) if q else None
         z = None
         if self._glr is not None:
             g = spread(self._glr.update(fg))
@@ -296,9 +318,8 @@ class Monitor:
                 z = spread(self._glr.standardised(fg))
         else:
             primary = stat_o * self._h_omni
-        alarm = np.empty(n, bool)
-        events: list[AlarmEvent] = []
         per_test = {"omnibus": stat_o.copy()}
+        acc = lengths = None
         if self._acc is not None:
             acc = spread(self._acc.update(w_acc) / self._h_acc)
             lengths = spread(self._acc.last_length.astype(float))
@@ -307,8 +328,39 @@ class Monitor:
             per_test["cusum"] = np.empty(n)
         if self._glr is not None:
             per_test["glr"] = g / self._h_glr
+        return self._windows_from(0, t_end, rows, good, ratio, acc, lengths, primary, z, q_scores, alarm, events,
+                                  per_test)
+
+    def _clear_run(self, feats: np.ndarray, rows: np.ndarray, t_end: np.ndarray):
+        """The accumulated test's windows of a block (at most ``_CHUNK``) by :func:`.clear_windows.clear_block`:
+        the tests of all, the history and alarm steps of those before the first raise. Returns good, the
+        omnibus and accumulated ratios, the winning lengths, the ratio so far, the windows done and the
+        number of good windows."""
+        n = feats.shape[0]
+        a, h, st = self._acc, self._hist, self._state
+        a._room(n)
+        good = np.empty(n, np.bool_)
+        stat_o, acc, lengths, ratio, best = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        bl, bg = np.empty(n, np.int64), np.empty(n, np.int64)
+        state = np.array([st.active, st._above, st._below, st.count], np.int64)
+        done, ng, appended = clear_block(
+            np.ascontiguousarray(feats), np.ascontiguousarray(rows), t_end, self._mean, self._PW, self._h_omni,
+            self._h_acc, a.clip, a._buf, a._pos, a.lengths, a._var, a._gstart, a._gcols, a._dims, a._count,
+            self._cum, h._data, h._t_ns, h._total, state, st.raise_windows, good, stat_o, acc, lengths, ratio,
+            best, bl, bg)
+        a._advance(ng)
+        a.last_length, a.last_group = bl[:ng], bg[:ng]
+        h._total += appended
+        st._above, st.count = int(state[1]), int(state[3])
+        return good, stat_o, acc, lengths, ratio, done, ng
+
+    def _windows_from(self, start, t_end, rows, good, ratio, acc, lengths, primary, z, scores, alarm, events,
+                      per_test) -> MonitorUpdate:
+        """The per-window loop from window ``start`` on (history, CUSUM or accumulated test, alarm state,
+        isolation, events) and the block's output."""
+        n = t_end.shape[0]
         index = np.arange(self._window, self._window + n, dtype=np.int64)
-        for i in range(n):
+        for i in range(start, n):
             if not good[i]:
                 if self._acc is None:
                     per_test["cusum"][i] = np.nan
@@ -317,14 +369,7 @@ class Monitor:
                     scores[i] = scores[i - 1] if i else np.nan
                 continue
             t = int(t_end[i])
-            row = pools[i] if offsets is None else np.concatenate([pools[i], offsets[i]])
-            if self._cum is None:
-                self._cum = row.copy()
-            else:  # (the ring keeps its own copy of every row)
-                np.add(self._cum, row, out=self._cum)
-            if self._hist is None:
-                self._hist = RingBuffer(channels=row.size, capacity=self._history + 1)
-                self._pool_dim = pools.shape[1]
+            np.add(self._cum, rows[i], out=self._cum)  # (the ring keeps its own copy of every row)
             self._hist.append(self._cum, t)
             kept = min(self._hist.total, self._history)  # windows whose end times the onset may be
             if self._acc is not None:
