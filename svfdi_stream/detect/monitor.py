@@ -58,16 +58,16 @@ class MonitorUpdate:
 
 
 class _Ranking:
-    """One isolation's numbers (parameter scores and drifts, the modes' fit and shares, the share nominal
-    variation explains); its hypotheses and mode shifts are built when first read: a raised alarm re-ranks
-    on every window, and of those rankings only the last one of each alarm is ever reported."""
+    """One isolation's numbers (parameter scores and drifts, the share nominal variation explains, the
+    pooled deviation the modes are fitted to); its hypotheses, the modes' fit and their shifts are made
+    when first read: a raised alarm re-ranks on every window, and of those rankings only the last one of
+    each alarm is ever reported (the per-window scores only need the parameter scores)."""
 
-    __slots__ = ("_names", "_score", "_drift", "_share", "_modal", "_th", "_mshare", "_covered", "_hyp", "_modes")
+    __slots__ = ("_names", "_score", "_drift", "_share", "_modal", "_fit", "_covered", "_hyp", "_modes")
 
-    def __init__(self, names=(), score=None, drift=None, share=None, modal=None, th=None, mshare=None,
-                 covered=1.0) -> None:
+    def __init__(self, names=(), score=None, drift=None, share=None, modal=None, fit=None, covered=1.0) -> None:
         self._names, self._score, self._drift, self._share = names, score, drift, share
-        self._modal, self._th, self._mshare, self._covered = modal, th, mshare, covered
+        self._modal, self._fit, self._covered = modal, fit, covered  # fit: (P, deviation, its Pᵀ-norm²)
         self._hyp: tuple[Hypothesis, ...] | None = None
         self._modes: tuple[ModeShift, ...] | None = None
 
@@ -83,7 +83,8 @@ class _Ranking:
     @property
     def modes(self) -> tuple[ModeShift, ...]:
         if self._modes is None:
-            self._modes = () if self._th is None else mode_list(self._modal, self._th, self._mshare, self._covered)
+            self._modes = () if self._modal is None else mode_list(self._modal, *mode_fit(self._modal, *self._fit),
+                                                                  self._covered)
         return self._modes
 
 
@@ -432,6 +433,11 @@ class Monitor:
     def _pool_since(self, onset_ns: int | None) -> tuple[np.ndarray, np.ndarray, int, int, int, float]:
         """Mean history row (pool vector, then the condition correction) of the windows since the onset;
         window end times, first and last index, count, mean covered fraction (:mod:`.pooling`)."""
+        row, first, last, count, covered = self._pool(onset_ns)
+        return row, self._hist.times()[int(self._hist.total > self._history):], first, last, count, covered
+
+    def _pool(self, onset_ns: int | None) -> tuple[np.ndarray, int, int, int, float]:
+        """``_pool_since`` without the window end times (what the isolation reads, at every raised window)."""
         h = self._hist
         off = int(h.total > self._history)  # row 0 then only holds the sum before the kept windows
         held = len(h)
@@ -439,21 +445,21 @@ class Monitor:
         row = np.empty(h.channels)
         first, last, count, covered = pool_since(h._data, h._t_ns, lo, off, held, 0 if onset_ns is None else onset_ns,
                                                  onset_ns is not None, self._window_ns, row)
-        return row, h.times()[off:], first, last, count, covered
+        return row, first, last, count, covered
 
     def _moved_channels(self, onset_ns: int | None) -> list[dict[str, Any]]:
         """Features that rank sensors (process plants): the channels that moved most since the onset."""
         rank = getattr(self._feature, "rank_channels", None)
         if rank is None or self._hist is None:
             return []
-        return rank(self._pool_since(onset_ns)[0][:self._pool_dim], self.signature.monitored)
+        return rank(self._pool(onset_ns)[0][:self._pool_dim], self.signature.monitored)
 
     def _isolate(self, onset_ns: int | None, t_ns: int) -> _Ranking:
         """Rank parameters and modes on the pool vectors of the windows since the onset."""
         self._last_share = None
         if self._hist is None or (self._dirs is None and self._variation is None and self._modal is None):
             return _NO_RANKING
-        row, times, first, last, count, covered = self._pool_since(onset_ns)
+        row, _first, _last, _count, covered = self._pool(onset_ns)
         dp = self._pool_dim
         pooled = self._feature.from_pooled(row[:dp]) - self._pooled0
         if self._variation is not None:
@@ -470,13 +476,11 @@ class Monitor:
         # the scores are scale-free and the drifts linear in the deviation: rank the deviation per unit cover
         pooled = pooled / covered
         total = float(pooled @ P @ pooled)
-        th = share = score = drift = None
-        if self._modal is not None:
-            th, share = mode_fit(self._modal, P, pooled, total)
+        score = drift = None
         if self._dirs is not None:
             score, drift = parameter_scores(self._dirs, P, pooled, total)
         return _Ranking(() if self._dirs is None else self._dirs.parameters, score, drift, self._last_share,
-                        self._modal, th, share)
+                        self._modal, (P, pooled, total))
 
     def finish(self) -> list[AlarmEvent]:
         """End of the stream: alarms still raised stay open (``cleared_s`` null); no new events."""
