@@ -171,6 +171,8 @@ class Monitor:
         # windows of the accumulated test while the alarm is clear: one compiled call per block (False: the
         # Python loop for every window, the oracle of the tests)
         self._fast_clear = self._acc is not None
+        self._work: tuple[np.ndarray, ...] = ()  # its work space, grown to the largest block
+        self._p, self._q = len(signature.channels), len(signature.parameters)
         # per signature parameter, its column in the directions (-1: none), for the per-window scores
         names = () if self._dirs is None else tuple(self._dirs.parameters)
         self._score_cols = np.array([names.index(p) if p in names else -1 for p in signature.parameters], np.int64)
@@ -249,13 +251,12 @@ class Monitor:
         """Consume a block of samples (n, p) with their times (n,) in ns."""
         y = np.asarray(y, float)
         t_ns = np.asarray(t_ns, np.int64)
-        if y.ndim != 2 or y.shape[1] != len(self.channels) or t_ns.shape != (y.shape[0],):
-            raise DataError(f"expected y of shape (n, {len(self.channels)}) and t_ns of shape (n,), got "
+        if y.ndim != 2 or y.shape[1] != self._p or t_ns.shape != (y.shape[0],):
+            raise DataError(f"expected y of shape (n, {self._p}) and t_ns of shape (n,), got "
                             f"{y.shape} and {t_ns.shape}", field="y")
         feats = self._feature.update(y[:, self._mon_idx] if self._cond_idx.size else y)
         n = feats.shape[0]
-        q = len(self.parameters)
-        hr = self._feature.hankel_rank
+        q = self._q
         ends = self._feature.end_index - self._samples_since_reset
         offsets = None
         if self._condwin is not None:
@@ -264,7 +265,7 @@ class Monitor:
         if n == 0:
             self.last_ratios = {}
             self._samples_since_reset += y.shape[0]
-            return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters, hankel_rank=hr))
+            return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters, hankel_rank=self._feature.hankel_rank))
         t_end = t_ns[ends]
         self._samples_since_reset += y.shape[0]
         pools = self._feature.pool
@@ -340,20 +341,23 @@ class Monitor:
         n = feats.shape[0]
         a, h, st = self._acc, self._hist, self._state
         a._room(n)
-        good = np.empty(n, np.bool_)
-        stat_o, acc, lengths, ratio, best = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-        bl, bg = np.empty(n, np.int64), np.empty(n, np.int64)
-        state = np.array([st.active, st._above, st._below, st.count], np.int64)
+        if not self._work or self._work[0].shape[0] < n:
+            m = max(n, 32)
+            self._work = (np.empty(m, np.bool_), np.empty(m), np.empty(m, np.int64), np.empty(m, np.int64),
+                          np.empty(4, np.int64))
+        good, best, bl, bg, state = self._work
+        stat_o, acc, lengths, ratio = np.empty((4, n))  # (returned: fresh every block)
+        state[:] = st.active, st._above, st._below, st.count
         done, ng, appended = clear_block(
             np.ascontiguousarray(feats), np.ascontiguousarray(rows), t_end, self._mean, self._PW, self._h_omni,
             self._h_acc, a.clip, a._buf, a._pos, a.lengths, a._var, a._gstart, a._gcols, a._dims, a._count,
             self._cum, h._data, h._t_ns, h._total, state, st.raise_windows, good, stat_o, acc, lengths, ratio,
             best, bl, bg)
         a._advance(ng)
-        a.last_length, a.last_group = bl[:ng], bg[:ng]
+        a.last_length, a.last_group = bl[:ng].copy(), bg[:ng].copy()
         h._total += appended
         st._above, st.count = int(state[1]), int(state[3])
-        return good, stat_o, acc, lengths, ratio, done, ng
+        return good[:n], stat_o, acc, lengths, ratio, done, ng  # (good: read by this update only)
 
     def _windows_from(self, start, t_end, rows, good, ratio, acc, lengths, primary, z, scores, alarm, events,
                       per_test) -> MonitorUpdate:
@@ -425,9 +429,10 @@ class Monitor:
                     scores[i] = np.where(self._score_cols >= 0, sc[self._score_cols], 0.0)
         self._window += n
         self.last_ratios = per_test
-        batch = WindowBatch(t_ns=t_end.astype(np.int64), index=index, sigma=self._feature.sigma.copy(),
-                            statistic=ratio, threshold=np.ones(n), alarm=alarm, scores=scores,
-                            parameters=self.parameters, hankel_sigma=self._feature.hankel_sigma.copy())
+        # (the feature's sigma and hankel_sigma are new arrays at every update, and t_end a fancy index of t_ns)
+        batch = WindowBatch(t_ns=t_end, index=index, sigma=self._feature.sigma, statistic=ratio,
+                            threshold=np.ones(n), alarm=alarm, scores=scores, parameters=self.parameters,
+                            hankel_sigma=self._feature.hankel_sigma)
         return MonitorUpdate(batch, events)
 
     def _pool_since(self, onset_ns: int | None) -> tuple[np.ndarray, np.ndarray, int, int, int, float]:
