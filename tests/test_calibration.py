@@ -4,7 +4,13 @@ hours that vary as real hours do (detect/calibration.py, detect/surrogate.py).""
 import numpy as np
 from scipy.signal import bilinear, lfilter
 
-from svfdi_stream.detect.calibration import calibrate_threshold, cluster_peaks
+from svfdi_stream.detect.calibration import (
+    MIN_BOOTSTRAP_SEQUENCES,
+    calibrate_threshold,
+    cluster_peaks,
+    hour_pieces,
+    long_null,
+)
 from svfdi_stream.detect.surrogate import phase_surrogates, spectral_surrogates
 
 WPH = 3600.0  # windows per hour in the toy sequences
@@ -51,6 +57,21 @@ def test_bootstrap_upper_bound_is_above_the_point_estimate():
     assert lo < point["threshold"] < hi and up["threshold"] <= hi + 1e-12
     # too few sequences: no bootstrap
     assert "bootstrap" not in calibrate_threshold(seqs[:3], upper=0.9, **kw)
+
+
+def test_one_long_held_out_sequence_is_resampled_by_its_hours():
+    """A day of held-out windows in one or two contiguous runs (a learn on a long recording, no surrogate
+    hours) gets the bound too: the bootstrap draws its hours, not the one run."""
+    hours = _blocky_hours(10, seed=4)
+    day = np.concatenate(hours)
+    pieces = hour_pieces([day, hours[0][:100]], WPH)
+    assert len(pieces) == 11 and all(np.array_equal(a, b) for a, b in zip(pieces, hours, strict=False))
+    assert len(hour_pieces([np.concatenate([day, day[:100]])], WPH)[-1]) == WPH + 100  # the remainder joins
+    assert long_null([day], WPH) and not long_null(hours[:MIN_BOOTSTRAP_SEQUENCES - 1], WPH)
+    kw = {"alarms_per_hour": 1 / 24, "windows_per_hour": WPH, "run": 5, "declustered": True, "upper": 0.9}
+    one, many = calibrate_threshold([day], **kw), calibrate_threshold(hours, **kw)
+    assert one["bootstrap"]["sequences"] == 10
+    assert one["threshold"] == many["threshold"]  # the blocks do not straddle the hours: the same resamples
 
 
 def _mode_hours(hours, seed, n=36000, rate=10.0, f0=0.25, zeta=0.0015):

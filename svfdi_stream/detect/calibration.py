@@ -11,7 +11,17 @@
   clusters (θ small), and is applied at h, where clusters are short: that set the 1-per-24-h threshold
   too low (chain4: 12.6 against 17.5 declustered). ``upper``: the threshold is an upper confidence bound,
   the 90 % quantile of the thresholds fitted to resamples of whole hours, since a 24-h tail fitted to
-  ~10 hours is itself uncertain and its point estimate is exceeded about half the time.
+  ~10 hours is itself uncertain and its point estimate is exceeded about half the time. Without surrogate
+  hours (a signature with condition channels: surrogates of the monitored channels would lose their relation
+  to the conditions) the omnibus T² takes the same declustered fit and bound on its held-out windows once they
+  span 6 hours or more (:func:`long_null`, resampled by the hour: :func:`hour_pieces`). Measured on chain4
+  under the ±8 °C day of benchmarks/environment.py, learned on a day: the per-window fit put the omnibus
+  threshold at 813 and a fresh day reached 851 twice, near its warmest hour (2 false alarms, where the omnibus
+  is given 0.2 per 24 h); declustered with the bound it is 1026: no false alarm that day, and the 16 drops
+  found as fast as before (median 39 s, slowest 150 s). The accumulated GLR keeps its per-window fit there:
+  its held-out windows are cross-fitted between the day's two halves, whose temperatures differ, and the
+  declustered bound on them (32.0 against 21.95) slowed the 16 drops (median 39 → 48 s, slowest 150 → 267 s)
+  while the per-window threshold raised no false alarm on two fresh days and 16 × 30 min before drops.
 - :func:`calibrate_accumulated`: the accumulated GLR (:mod:`svfdi_stream.detect.accumulate`) on the
   held-out nominal windows and on tens of hours of surrogate nominal data (:func:`surrogate_features`,
   :func:`svfdi_stream.detect.surrogate.spectral_surrogates`: fresh Gaussian hours of the nominal
@@ -52,7 +62,8 @@ from scipy import stats as _st
 
 from svfdi_stream.errors import DataError
 
-__all__ = ["calibrate_threshold", "calibrate_accumulated", "mode_memory", "surrogate_features"]
+__all__ = ["calibrate_threshold", "calibrate_accumulated", "hour_pieces", "long_null", "mode_memory",
+           "surrogate_features"]
 
 SURROGATE_SEED = 20231
 MAX_SURROGATE_WINDOWS = 30_000  # the learn-time budget: 24 h at hops of 3 s or more, 8.3 h at a 1 s hop
@@ -117,20 +128,42 @@ def _declustered_threshold(seqs: list[np.ndarray], *, alarms_per_hour: float, wi
             "held_out_windows": int(len(allv)), "held_out_max": float(allv.max())}
 
 
+def long_null(values: Sequence[np.ndarray], windows_per_hour: float) -> bool:
+    """Whether held-out null ``values`` span enough hours (:data:`MIN_BOOTSTRAP_SEQUENCES`) for the
+    declustered tail and its bound without surrogate hours (a learn on a day of nominal data: e.g. with
+    condition channels, which surrogates of the monitored channels cannot follow)."""
+    return sum(len(v) for v in values) >= MIN_BOOTSTRAP_SEQUENCES * windows_per_hour
+
+
+def hour_pieces(seqs: Sequence[np.ndarray], windows_per_hour: float) -> list[np.ndarray]:
+    """Sequences of two hours or more cut into whole hours (the last piece keeps the remainder): the units
+    the bound resamples, so that one long held-out day counts as its hours and not as one unit."""
+    n = max(int(round(windows_per_hour)), 1)
+    out = []
+    for s in seqs:
+        k = len(s) // n
+        if k < 2:
+            out.append(s)
+        else:
+            out += [s[i * n:(i + 1) * n] for i in range(k - 1)] + [s[(k - 1) * n:]]
+    return out
+
+
 def calibrate_threshold(values: Sequence[np.ndarray], *, alarms_per_hour: float, windows_per_hour: float,
                         run: int, upper: float | None = None, seed: int = SURROGATE_SEED,
                         declustered: bool = False) -> dict:
     """Threshold for ``alarms_per_hour`` exceedance clusters from held-out null ``values`` (one array per
     contiguous sequence of windows). Returns the threshold and how it was obtained.
 
-    ``upper``: with at least :data:`MIN_BOOTSTRAP_SEQUENCES` sequences (surrogate hours), the threshold is
-    the ``upper`` quantile of the thresholds fitted to :data:`BOOTSTRAP` resamples of whole sequences (drawn
-    with replacement): an upper confidence bound that covers the estimation error of a 1-per-24-h tail
-    fitted to a few hours, instead of the point estimate that is exceeded about half the time."""
+    ``upper``: with at least :data:`MIN_BOOTSTRAP_SEQUENCES` hour-long sequences (surrogate hours, or the
+    hours of long held-out sequences: :func:`hour_pieces`), the threshold is the ``upper`` quantile of the
+    thresholds fitted to :data:`BOOTSTRAP` resamples of them (drawn with replacement): an upper confidence
+    bound that covers the estimation error of a 1-per-24-h tail fitted to a few hours, instead of the point
+    estimate that is exceeded about half the time."""
     kw = {"alarms_per_hour": alarms_per_hour, "windows_per_hour": windows_per_hour, "run": run,
           "declustered": declustered}
     info = _fit_threshold(values, **kw)
-    seqs = [np.asarray(v, float) for v in values if len(v)]
+    seqs = hour_pieces([np.asarray(v, float) for v in values if len(v)], windows_per_hour)
     if upper is None or len(seqs) < MIN_BOOTSTRAP_SEQUENCES:
         return info
     rng = np.random.default_rng(seed)
@@ -275,6 +308,8 @@ def calibrate_accumulated(*, make_feature: Callable[[], Any], segments: Sequence
     for w in list(held_out_w) + sur_w:
         acc.reset()
         seqs.append(acc.update(w))
+    # without surrogate hours (condition channels) the per-window fit stays, even on a day of held-out windows:
+    # see the module docstring
     info = calibrate_threshold(seqs, alarms_per_hour=alarms_per_hour, windows_per_hour=3600.0 / hop_s, run=run,
                                upper=UPPER if sur_w else None, declustered=bool(sur_w))
     info.update(surrogate_hours=float(sum(len(w) for w in sur_w) * hop_s / 3600.0),

@@ -50,6 +50,7 @@ from svfdi_stream.detect.calibration import (
     UPPER,
     calibrate_accumulated,
     calibrate_threshold,
+    long_null,
     memory_warning,
     mode_memory,
     surrogate_features,
@@ -371,10 +372,12 @@ class Signature:
             seqs = held[name]
             if name == "omnibus" and sur_x:  # the omnibus T² also on the surrogate hours
                 seqs = seqs + [quadratic_form(x - mu, P) for x in sur_x]
+            # the per-window tail with an extremal index is biased low (calibration's docstring): the
+            # declustered fit and its bound wherever there are hours for it, surrogate or held out
+            tail = name == "omnibus" and (bool(sur_x) or long_null(seqs, windows_per_hour))
             info = calibrate_threshold(seqs, alarms_per_hour=shares[name] * false_alarms_per_hour,
                                        windows_per_hour=windows_per_hour, run=run,
-                                       upper=UPPER if name == "omnibus" and sur_x else None,
-                                       declustered=name == "omnibus" and bool(sur_x))
+                                       upper=UPPER if tail else None, declustered=tail)
             info["share"] = shares[name]
             if name == "omnibus" and sur_x:
                 info["surrogate_hours"] = float(sum(len(x) for x in sur_x) * cfg.hop_s / 3600.0)
