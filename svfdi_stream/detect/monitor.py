@@ -32,7 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from svfdi_stream.detect.accumulate import AccumulatedGLR, whitening
+from svfdi_stream.detect.accumulate import _CHUNK, AccumulatedGLR, whitening
+from svfdi_stream.detect.clear_windows import clear_block
 from svfdi_stream.detect.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus
 from svfdi_stream.detect.isolation import hypotheses, parameter_scores
 from svfdi_stream.detect.modal import mode_fit, mode_list
@@ -57,16 +58,16 @@ class MonitorUpdate:
 
 
 class _Ranking:
-    """One isolation's numbers (parameter scores and drifts, the modes' fit and shares, the share nominal
-    variation explains); its hypotheses and mode shifts are built when first read: a raised alarm re-ranks
-    on every window, and of those rankings only the last one of each alarm is ever reported."""
+    """One isolation's numbers (parameter scores and drifts, the share nominal variation explains, the
+    pooled deviation the modes are fitted to); its hypotheses, the modes' fit and their shifts are made
+    when first read: a raised alarm re-ranks on every window, and of those rankings only the last one of
+    each alarm is ever reported (the per-window scores only need the parameter scores)."""
 
-    __slots__ = ("_names", "_score", "_drift", "_share", "_modal", "_th", "_mshare", "_covered", "_hyp", "_modes")
+    __slots__ = ("_names", "_score", "_drift", "_share", "_modal", "_fit", "_covered", "_hyp", "_modes")
 
-    def __init__(self, names=(), score=None, drift=None, share=None, modal=None, th=None, mshare=None,
-                 covered=1.0) -> None:
+    def __init__(self, names=(), score=None, drift=None, share=None, modal=None, fit=None, covered=1.0) -> None:
         self._names, self._score, self._drift, self._share = names, score, drift, share
-        self._modal, self._th, self._mshare, self._covered = modal, th, mshare, covered
+        self._modal, self._fit, self._covered = modal, fit, covered  # fit: (P, deviation, its Pᵀ-norm²)
         self._hyp: tuple[Hypothesis, ...] | None = None
         self._modes: tuple[ModeShift, ...] | None = None
 
@@ -82,7 +83,8 @@ class _Ranking:
     @property
     def modes(self) -> tuple[ModeShift, ...]:
         if self._modes is None:
-            self._modes = () if self._th is None else mode_list(self._modal, self._th, self._mshare, self._covered)
+            self._modes = () if self._modal is None else mode_list(self._modal, *mode_fit(self._modal, *self._fit),
+                                                                  self._covered)
         return self._modes
 
 
@@ -166,6 +168,11 @@ class Monitor:
                                     cap=c.get("cap"))
             self._h_cusum = float(c["threshold"])
         self._state = AlarmState(raise_windows=raise_windows, clear_windows=clear_windows, clear_ratio=clear_ratio)
+        # windows of the accumulated test while the alarm is clear: one compiled call per block (False: the
+        # Python loop for every window, the oracle of the tests)
+        self._fast_clear = self._acc is not None
+        self._work: tuple[np.ndarray, ...] = ()  # its work space, grown to the largest block
+        self._p, self._q = len(signature.channels), len(signature.parameters)
         # per signature parameter, its column in the directions (-1: none), for the per-window scores
         names = () if self._dirs is None else tuple(self._dirs.parameters)
         self._score_cols = np.array([names.index(p) if p in names else -1 for p in signature.parameters], np.int64)
@@ -244,13 +251,12 @@ class Monitor:
         """Consume a block of samples (n, p) with their times (n,) in ns."""
         y = np.asarray(y, float)
         t_ns = np.asarray(t_ns, np.int64)
-        if y.ndim != 2 or y.shape[1] != len(self.channels) or t_ns.shape != (y.shape[0],):
-            raise DataError(f"expected y of shape (n, {len(self.channels)}) and t_ns of shape (n,), got "
+        if y.ndim != 2 or y.shape[1] != self._p or t_ns.shape != (y.shape[0],):
+            raise DataError(f"expected y of shape (n, {self._p}) and t_ns of shape (n,), got "
                             f"{y.shape} and {t_ns.shape}", field="y")
         feats = self._feature.update(y[:, self._mon_idx] if self._cond_idx.size else y)
         n = feats.shape[0]
-        q = len(self.parameters)
-        hr = self._feature.hankel_rank
+        q = self._q
         ends = self._feature.end_index - self._samples_since_reset
         offsets = None
         if self._condwin is not None:
@@ -259,10 +265,29 @@ class Monitor:
         if n == 0:
             self.last_ratios = {}
             self._samples_since_reset += y.shape[0]
-            return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters, hankel_rank=hr))
+            return MonitorUpdate(WindowBatch.empty(self.rank, self.parameters, hankel_rank=self._feature.hankel_rank))
         t_end = t_ns[ends]
         self._samples_since_reset += y.shape[0]
         pools = self._feature.pool
+        rows = pools if offsets is None else np.hstack([pools, offsets])  # the history's rows
+        if self._hist is None:
+            self._hist = RingBuffer(channels=rows.shape[1], capacity=self._history + 1)
+            self._pool_dim = pools.shape[1]
+            self._cum = np.zeros(rows.shape[1])
+        q_scores = np.zeros((n, q)) if q else None
+        alarm = np.empty(n, bool)
+        events: list[AlarmEvent] = []
+        if self._fast_clear and n <= _CHUNK:
+            # the tests of every window, and the windows before the first raise, in one compiled call
+            good, stat_o, acc, lengths, ratio, start, n_good = self._clear_run(feats, rows, t_end)
+            self._nan_windows += n - n_good
+            per_test = {"omnibus": stat_o, "accumulated": acc}
+            alarm[:start] = False
+            if q_scores is not None and n_good < n:  # a bad window repeats the last window's scores
+                for i in np.flatnonzero(~good[:start]):
+                    q_scores[i] = q_scores[i - 1] if i else np.nan
+            return self._windows_from(start, t_end, rows, good, ratio, acc, lengths, None, None, q_scores, alarm,
+                                      events, per_test)
         # a window that held a NaN or inf sample is a gap: its statistics are NaN, the tests skip it
         good = np.isfinite(feats).all(axis=1)
         n_good = int(np.count_nonzero(good))
@@ -286,7 +311,6 @@ class Monitor:
         else:
             stat_o = spread(self._omnibus.update(fg) / self._h_omni)
         ratio = stat_o.copy()
-        scores = np.zeros((n, q)) if q else None
         z = None
         if self._glr is not None:
             g = spread(self._glr.update(fg))
@@ -296,9 +320,8 @@ class Monitor:
                 z = spread(self._glr.standardised(fg))
         else:
             primary = stat_o * self._h_omni
-        alarm = np.empty(n, bool)
-        events: list[AlarmEvent] = []
         per_test = {"omnibus": stat_o.copy()}
+        acc = lengths = None
         if self._acc is not None:
             acc = spread(self._acc.update(w_acc) / self._h_acc)
             lengths = spread(self._acc.last_length.astype(float))
@@ -307,8 +330,42 @@ class Monitor:
             per_test["cusum"] = np.empty(n)
         if self._glr is not None:
             per_test["glr"] = g / self._h_glr
+        return self._windows_from(0, t_end, rows, good, ratio, acc, lengths, primary, z, q_scores, alarm, events,
+                                  per_test)
+
+    def _clear_run(self, feats: np.ndarray, rows: np.ndarray, t_end: np.ndarray):
+        """The accumulated test's windows of a block (at most ``_CHUNK``) by :func:`.clear_windows.clear_block`:
+        the tests of all, the history and alarm steps of those before the first raise. Returns good, the
+        omnibus and accumulated ratios, the winning lengths, the ratio so far, the windows done and the
+        number of good windows."""
+        n = feats.shape[0]
+        a, h, st = self._acc, self._hist, self._state
+        a._room(n)
+        if not self._work or self._work[0].shape[0] < n:
+            m = max(n, 32)
+            self._work = (np.empty(m, np.bool_), np.empty(m), np.empty(m, np.int64), np.empty(m, np.int64),
+                          np.empty(4, np.int64))
+        good, best, bl, bg, state = self._work
+        stat_o, acc, lengths, ratio = np.empty((4, n))  # (returned: fresh every block)
+        state[:] = st.active, st._above, st._below, st.count
+        done, ng, appended = clear_block(
+            np.ascontiguousarray(feats), np.ascontiguousarray(rows), t_end, self._mean, self._PW, self._h_omni,
+            self._h_acc, a.clip, a._buf, a._pos, a.lengths, a._var, a._gstart, a._gcols, a._dims, a._count,
+            self._cum, h._data, h._t_ns, h._total, state, st.raise_windows, good, stat_o, acc, lengths, ratio,
+            best, bl, bg)
+        a._advance(ng)
+        a.last_length, a.last_group = bl[:ng].copy(), bg[:ng].copy()
+        h._total += appended
+        st._above, st.count = int(state[1]), int(state[3])
+        return good[:n], stat_o, acc, lengths, ratio, done, ng  # (good: read by this update only)
+
+    def _windows_from(self, start, t_end, rows, good, ratio, acc, lengths, primary, z, scores, alarm, events,
+                      per_test) -> MonitorUpdate:
+        """The per-window loop from window ``start`` on (history, CUSUM or accumulated test, alarm state,
+        isolation, events) and the block's output."""
+        n = t_end.shape[0]
         index = np.arange(self._window, self._window + n, dtype=np.int64)
-        for i in range(n):
+        for i in range(start, n):
             if not good[i]:
                 if self._acc is None:
                     per_test["cusum"][i] = np.nan
@@ -317,14 +374,7 @@ class Monitor:
                     scores[i] = scores[i - 1] if i else np.nan
                 continue
             t = int(t_end[i])
-            row = pools[i] if offsets is None else np.concatenate([pools[i], offsets[i]])
-            if self._cum is None:
-                self._cum = row.copy()
-            else:  # (the ring keeps its own copy of every row)
-                np.add(self._cum, row, out=self._cum)
-            if self._hist is None:
-                self._hist = RingBuffer(channels=row.size, capacity=self._history + 1)
-                self._pool_dim = pools.shape[1]
+            np.add(self._cum, rows[i], out=self._cum)  # (the ring keeps its own copy of every row)
             self._hist.append(self._cum, t)
             kept = min(self._hist.total, self._history)  # windows whose end times the onset may be
             if self._acc is not None:
@@ -379,14 +429,20 @@ class Monitor:
                     scores[i] = np.where(self._score_cols >= 0, sc[self._score_cols], 0.0)
         self._window += n
         self.last_ratios = per_test
-        batch = WindowBatch(t_ns=t_end.astype(np.int64), index=index, sigma=self._feature.sigma.copy(),
-                            statistic=ratio, threshold=np.ones(n), alarm=alarm, scores=scores,
-                            parameters=self.parameters, hankel_sigma=self._feature.hankel_sigma.copy())
+        # (the feature's sigma and hankel_sigma are new arrays at every update, and t_end a fancy index of t_ns)
+        batch = WindowBatch(t_ns=t_end, index=index, sigma=self._feature.sigma, statistic=ratio,
+                            threshold=np.ones(n), alarm=alarm, scores=scores, parameters=self.parameters,
+                            hankel_sigma=self._feature.hankel_sigma)
         return MonitorUpdate(batch, events)
 
     def _pool_since(self, onset_ns: int | None) -> tuple[np.ndarray, np.ndarray, int, int, int, float]:
         """Mean history row (pool vector, then the condition correction) of the windows since the onset;
         window end times, first and last index, count, mean covered fraction (:mod:`.pooling`)."""
+        row, first, last, count, covered = self._pool(onset_ns)
+        return row, self._hist.times()[int(self._hist.total > self._history):], first, last, count, covered
+
+    def _pool(self, onset_ns: int | None) -> tuple[np.ndarray, int, int, int, float]:
+        """``_pool_since`` without the window end times (what the isolation reads, at every raised window)."""
         h = self._hist
         off = int(h.total > self._history)  # row 0 then only holds the sum before the kept windows
         held = len(h)
@@ -394,21 +450,21 @@ class Monitor:
         row = np.empty(h.channels)
         first, last, count, covered = pool_since(h._data, h._t_ns, lo, off, held, 0 if onset_ns is None else onset_ns,
                                                  onset_ns is not None, self._window_ns, row)
-        return row, h.times()[off:], first, last, count, covered
+        return row, first, last, count, covered
 
     def _moved_channels(self, onset_ns: int | None) -> list[dict[str, Any]]:
         """Features that rank sensors (process plants): the channels that moved most since the onset."""
         rank = getattr(self._feature, "rank_channels", None)
         if rank is None or self._hist is None:
             return []
-        return rank(self._pool_since(onset_ns)[0][:self._pool_dim], self.signature.monitored)
+        return rank(self._pool(onset_ns)[0][:self._pool_dim], self.signature.monitored)
 
     def _isolate(self, onset_ns: int | None, t_ns: int) -> _Ranking:
         """Rank parameters and modes on the pool vectors of the windows since the onset."""
         self._last_share = None
         if self._hist is None or (self._dirs is None and self._variation is None and self._modal is None):
             return _NO_RANKING
-        row, times, first, last, count, covered = self._pool_since(onset_ns)
+        row, _first, _last, _count, covered = self._pool(onset_ns)
         dp = self._pool_dim
         pooled = self._feature.from_pooled(row[:dp]) - self._pooled0
         if self._variation is not None:
@@ -425,13 +481,11 @@ class Monitor:
         # the scores are scale-free and the drifts linear in the deviation: rank the deviation per unit cover
         pooled = pooled / covered
         total = float(pooled @ P @ pooled)
-        th = share = score = drift = None
-        if self._modal is not None:
-            th, share = mode_fit(self._modal, P, pooled, total)
+        score = drift = None
         if self._dirs is not None:
             score, drift = parameter_scores(self._dirs, P, pooled, total)
         return _Ranking(() if self._dirs is None else self._dirs.parameters, score, drift, self._last_share,
-                        self._modal, th, share)
+                        self._modal, (P, pooled, total))
 
     def finish(self) -> list[AlarmEvent]:
         """End of the stream: alarms still raised stay open (``cleared_s`` null); no new events."""
