@@ -16,6 +16,7 @@ from svfdi_stream.detect.features import (
     fit_subspace_reference,
 )
 from svfdi_stream.engine.hankel import block_hankel
+from svfdi_stream.engine.stream_kernels import solve_tilt
 
 
 def _ar2(n: int, p: int, seed: int) -> np.ndarray:
@@ -113,6 +114,31 @@ def test_subspace_tilt_is_zero_on_the_reference_and_invariant_to_scale(data, ref
     # scaling the input scales Hw: the tilt does not change (standardisation removes only the nominal mean)
     f3, _, _ = _split_run(make, 3.0 * (data - 0.0), [])
     np.testing.assert_allclose(f3, f2)
+
+
+def test_pooled_tilt_solve_matches_numpy_and_refuses_singular_or_non_finite_blocks():
+    """``from_pooled``'s X Y⁻¹ is a compiled LU with partial pivoting (``stream_kernels.solve_tilt``):
+    against ``numpy.linalg.solve`` within a few units of round-off times cond(Y), also for ill-conditioned
+    and badly scaled Y; an exactly singular Y or a NaN raises ``LinAlgError`` (``from_pooled`` then takes
+    the least-squares tilt)."""
+    rng = np.random.default_rng(17)
+    for trial in range(300):
+        r, m = 8, int(rng.integers(1, 17))
+        Z = rng.standard_normal((r + m, r)) * np.exp(rng.normal(0.0, 3.0))
+        if trial % 5 == 0:  # nearly triangular with a tiny remainder: cond(Y) up to ~1e8
+            Z[:r] = np.triu(Z[:r]) + 1e-8 * np.abs(Z).max() * rng.standard_normal((r, r))
+        ref = np.linalg.solve(Z[:r].T, Z[r:].T).T
+        got = solve_tilt(Z, r)
+        assert got.shape == (m, r)
+        assert np.abs(got - ref).max() <= 1e-13 * np.linalg.cond(Z[:r]) * np.abs(ref).max()
+    for bad in ("singular", "nan", "inf"):
+        Z = rng.standard_normal((20, 8))
+        if bad == "singular":
+            Z[:8, 3] = 0.0
+        else:
+            Z[11, 2] = np.nan if bad == "nan" else np.inf
+        with pytest.raises(np.linalg.LinAlgError):
+            solve_tilt(Z, 8)
 
 
 @pytest.mark.parametrize("method", ["exact", "fast"])

@@ -322,9 +322,56 @@ def tilts(Z, n, r, ridge, T, tan, want_tan=True):
 
 @njit(**JIT)
 def solve_tilt(Z, r):
-    """X Y⁻¹ (m × r) of Z = [Y; X] ((r + m) × r) by LAPACK's LU (``numpy.linalg.LinAlgError`` when Y is
-    exactly singular); compiled, since numpy's solve costs three times its arithmetic at r = 8."""
-    return np.linalg.solve(Z[:r].T, Z[r:].T).T.copy()
+    """T = X Y⁻¹ (m × r) of Z = [Y; X] ((r + m) × r), from Yᵀ Tᵀ = Xᵀ by an LU with partial pivoting
+    (as LAPACK's ``getrf``/``getrs``, unblocked: r = 8 is far below any block size), raising
+    ``numpy.linalg.LinAlgError`` when Y is exactly singular or Z holds a NaN or inf (as ``np.linalg.solve``
+    did here). Loops rather than LAPACK: the solve runs on every raised window (the isolation's X Y⁻¹ of
+    the pooled Z), and its LAPACK binding cost about 6 µs a call and ~25 ms to load at the first alarm."""
+    m = Z.shape[0] - r
+    for i in range(Z.shape[0]):
+        for j in range(r):
+            v = Z[i, j]
+            if not (v - v == 0.0):
+                raise np.linalg.LinAlgError("solve_tilt: Z holds a NaN or inf")
+    A = np.empty((r, r))  # Yᵀ, then its L (unit, below the diagonal) and U factors
+    B = np.empty((r, m))  # Xᵀ, then the solution
+    for i in range(r):
+        for j in range(r):
+            A[i, j] = Z[j, i]
+        for j in range(m):
+            B[i, j] = Z[r + j, i]
+    for k in range(r):
+        piv = k
+        big = abs(A[k, k])
+        for i in range(k + 1, r):
+            if abs(A[i, k]) > big:
+                big = abs(A[i, k])
+                piv = i
+        if big == 0.0:
+            raise np.linalg.LinAlgError("solve_tilt: Y is singular")
+        if piv != k:
+            for j in range(r):
+                A[k, j], A[piv, j] = A[piv, j], A[k, j]
+            for j in range(m):
+                B[k, j], B[piv, j] = B[piv, j], B[k, j]
+        d = A[k, k]
+        for i in range(k + 1, r):
+            f = A[i, k] / d
+            A[i, k] = f
+            for j in range(k + 1, r):
+                A[i, j] -= f * A[k, j]
+            for j in range(m):
+                B[i, j] -= f * B[k, j]
+    out = np.empty((m, r))
+    for i in range(r - 1, -1, -1):
+        d = A[i, i]
+        for j in range(m):
+            acc = B[i, j]
+            for k in range(i + 1, r):
+                acc -= A[i, k] * B[k, j]
+            B[i, j] = acc / d
+            out[j, i] = B[i, j]
+    return out
 
 
 @njit(**JIT)
