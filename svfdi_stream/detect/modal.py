@@ -58,12 +58,12 @@ modes at the raise in 4 of 16 drops on chain4 under the ±8 °C day of ``benchma
 
 Measured at the raise over the 16 drops of each plant of ``benchmarks/environment.py`` (chain4,
 chain4-other; the benchmark's learning day and a second one, seed 21, with drop seeds 301+; both model-free
-signatures: q1..q4 without rejection and ``--condition T``): the first-named mode one of the two most moved
-in 119 of 128 (the share: 78), with the deviation pooled to the end of the run in 128 of 128 (the share:
-87). Without an environment (``benchmarks/carry.py``'s plants and fault seeds, 2 per spring, signatures
-learned from its nominal hour with 3 surrogate hours) it is 23 of 27 at the raise and 25 of 27 at the end
-(the share: 25 and 26; rand-clustered's k5 drop, -0.97 % on mode 5 against -0.47 % on mode 3, is named
-mode 1).
+signatures: q1..q4 without rejection and ``--condition T``; ``benchmarks/modal_ranking.py``): the
+first-named mode one of the two most moved in 120 of 128 (the share: 76), with the deviation pooled to the
+end of the run in 128 of 128 (the share: 88). Without an environment (``benchmarks/carry.py``'s plants and
+fault seeds, 2 per spring, signatures learned from its nominal hour with 3 surrogate hours) it is 23 of 27
+at the raise and 25 of 27 at the end (the share: 25 and 26; rand-clustered's k5 drop, -0.97 % on mode 5
+against -0.47 % on mode 3, is named mode 1).
 """
 
 from __future__ import annotations
