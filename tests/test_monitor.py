@@ -180,12 +180,18 @@ def _fault_then_nominal_with_gaps(k2_run):
     return y, t
 
 
-@pytest.mark.parametrize("cuts", ["live", "random"])
-def test_compiled_clear_windows_equal_the_python_loop(signature, k2_run, cuts):
+@pytest.mark.parametrize("cuts,history", [("live", None), ("random", None), ("live", 7)])
+def test_compiled_windows_equal_the_python_loop(signature, k2_run, monkeypatch, cuts, history):
     """While the alarm is clear the accumulated test, the history and the alarm state run in one compiled call
-    per block (``clear_windows.clear_block``); the Python loop over every window is its oracle: the same
-    windows, alarms, scores and events, statistics to round-off (the compiled T² sums in another order)."""
+    per block (``clear_windows.clear_block``), and while it is raised the history, the alarm state and the
+    isolation's scores (``raised_windows.raised_block``); the Python loop over every window is their oracle:
+    the same windows, alarms and events, statistics and scores to round-off (the compiled T² and x̄ᵀ P x̄ sum
+    in another order)."""
     y, t = _fault_then_nominal_with_gaps(k2_run)
+    if history is not None:  # a short history: the pool since the onset also past the kept windows
+        import svfdi_stream.detect.monitor as monitor_mod
+
+        monkeypatch.setattr(monitor_mod, "HISTORY_WINDOWS", history)
     if cuts == "live":
         edges = list(range(0, len(t), 100)) + [len(t)]
     else:
@@ -194,11 +200,19 @@ def test_compiled_clear_windows_equal_the_python_loop(signature, k2_run, cuts):
     runs = []
     for fast in (True, False):
         mon = Monitor(signature)
-        assert mon._fast_clear  # a version-2 signature: the compiled path is the default
-        mon._fast_clear = fast
-        ups = [mon.update(y[i:j], t[i:j]) for i, j in zip(edges[:-1], edges[1:], strict=True)]
-        runs.append((mon, ups))
-    (fast, a), (slow, b) = runs
+        assert mon._fast_clear and mon._fast_raised  # a version-2 signature: the compiled paths are the default
+        mon._fast_clear = mon._fast_raised = fast
+        ups, latest = [], []
+        for i, j in zip(edges[:-1], edges[1:], strict=True):
+            ups.append(mon.update(y[i:j], t[i:j]))
+            if mon.alarm:  # the ranking an open alarm would report now (drifts and modes: per unit cover)
+                a = mon._open
+                latest.append([(h.parameter, h.score, h.drift) for h in a.latest]
+                              + [(m.mode, m.frequency_shift, m.damping_shift) for m in a.modes] + [a.peak])
+        runs.append((mon, ups, latest))
+    (fast, a, la), (slow, b, lb) = runs
+    assert len(la) > 10
+    _assert_close(la, lb)
     cat = lambda ups, k: np.concatenate([getattr(u.windows, k) for u in ups])  # noqa: E731
     for k in ("t_ns", "index", "alarm"):
         np.testing.assert_array_equal(cat(a, k), cat(b, k))

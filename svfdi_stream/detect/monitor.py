@@ -34,11 +34,13 @@ import numpy as np
 
 from svfdi_stream.detect.accumulate import _CHUNK, AccumulatedGLR, whitening
 from svfdi_stream.detect.clear_windows import clear_block
+from svfdi_stream.detect.features import SingularValueFeature, SubspaceFeature
 from svfdi_stream.detect.comparator import AlarmState, Cusum, DirectionalCusum, DirectionalGLR, Omnibus
-from svfdi_stream.detect.isolation import hypotheses, parameter_scores
+from svfdi_stream.detect.isolation import _projections, hypotheses, parameter_scores
 from svfdi_stream.detect.modal import mode_fit, mode_list
 from svfdi_stream.detect.nuisance import ConditionWindows
 from svfdi_stream.detect.pooling import pool_since
+from svfdi_stream.detect.raised_windows import raised_block
 from svfdi_stream.engine.ring import RingBuffer
 from svfdi_stream.errors import DataError, SvfdiError
 from svfdi_stream.results import AlarmEvent, Hypothesis, ModeShift, WindowBatch
@@ -172,6 +174,13 @@ class Monitor:
         # Python loop for every window, the oracle of the tests)
         self._fast_clear = self._acc is not None
         self._work: tuple[np.ndarray, ...] = ()  # its work space, grown to the largest block
+        # and while an alarm is raised (the isolation on every window): when the pooled feature is a compiled
+        # tilt (subspace, tilt_r = r) or the pool mean itself (singular values, 0), without nominal variation
+        self._tilt_r = (self._feature.rank if isinstance(self._feature, SubspaceFeature) else
+                        0 if isinstance(self._feature, SingularValueFeature) else -1)
+        self._fast_raised = (self._fast_clear and self._tilt_r >= 0 and self._variation is None
+                             and self._dirs is not None)
+        self._raised_work: tuple | None = None
         self._p, self._q = len(signature.channels), len(signature.parameters)
         # per signature parameter, its column in the directions (-1: none), for the per-window scores
         names = () if self._dirs is None else tuple(self._dirs.parameters)
@@ -365,7 +374,14 @@ class Monitor:
         isolation, events) and the block's output."""
         n = t_end.shape[0]
         index = np.arange(self._window, self._window + n, dtype=np.int64)
-        for i in range(start, n):
+        i = start - 1
+        while i + 1 < n:
+            i += 1
+            if self._fast_raised and self._state.active and scores is not None:
+                done = self._raised_run(i, good, ratio, acc, rows, t_end, scores, alarm)
+                i += done
+                if i >= n:
+                    break
             if not good[i]:
                 if self._acc is None:
                     per_test["cusum"][i] = np.nan
@@ -434,6 +450,37 @@ class Monitor:
                             threshold=np.ones(n), alarm=alarm, scores=scores, parameters=self.parameters,
                             hankel_sigma=self._feature.hankel_sigma)
         return MonitorUpdate(batch, events)
+
+    def _raised_run(self, i0, good, ratio, acc, rows, t_end, scores, alarm) -> int:
+        """Windows i0, ... of the block while the alarm stays raised by :func:`.raised_windows.raised_block`
+        (history, alarm state, isolation and scores; the last window's ranking kept); returns how many."""
+        h, st, op = self._hist, self._state, self._open
+        if self._raised_work is None:
+            d = self._mean.shape[0]
+            q = len(self._dirs.parameters)
+            PJ, info = _projections(self._dirs, self.signature.precision)
+            self._raised_work = (np.ascontiguousarray(self.signature.precision, float), np.ascontiguousarray(PJ),
+                                 np.ascontiguousarray(info), np.empty(4, np.int64), np.empty(2), d, q)
+        P, PJ, info, state, out, d, q = self._raised_work
+        state[:] = st.active, st._above, st._below, st.count
+        out[0], out[1] = 0.0, op.peak
+        pooled, score, drift = np.empty(d), np.empty(q), np.empty(q)
+        onset = op.onset_ns
+        done, appended = raised_block(
+            i0, good, ratio, acc, np.ascontiguousarray(rows), t_end, self._cum, h._data, h._t_ns, h._total,
+            self._history, self._window_ns, 0 if onset is None else onset, onset is not None, state,
+            st.clear_windows, st.clear_ratio, self._tilt_r, self._pool_dim, self._pooled0, P, PJ, info,
+            self._score_cols, scores, alarm, pooled, score, drift, out)
+        if appended:  # the last good window's ranking, as ``_isolate`` makes it
+            h._total += appended
+            st._below, st.count = int(state[2]), int(state[3])
+            op.peak = float(out[1])
+            self._last_share = None
+            op.last = _Ranking(self._dirs.parameters, score, drift, None, self._modal,
+                               (self.signature.precision, pooled, float(out[0])))
+            op.channels = self._moved_channels(onset)
+            op.nominal_share = None
+        return done
 
     def _pool_since(self, onset_ns: int | None) -> tuple[np.ndarray, np.ndarray, int, int, int, float]:
         """Mean history row (pool vector, then the condition correction) of the windows since the onset;

@@ -46,7 +46,7 @@ from numba import njit
 from svfdi_stream.config import JIT
 from svfdi_stream.engine._kernels import update_packed
 
-__all__ = ["lag_history", "projected_tilts", "sliding_projections", "solve_tilt", "sos_decimate",
+__all__ = ["lag_history", "lu_tilt", "projected_tilts", "sliding_projections", "solve_tilt", "sos_decimate",
            "subspace_block", "tilts", "window_energy"]
 
 
@@ -323,16 +323,27 @@ def tilts(Z, n, r, ridge, T, tan, want_tan=True):
 @njit(**JIT)
 def solve_tilt(Z, r):
     """T = X Y⁻¹ (m × r) of Z = [Y; X] ((r + m) × r), from Yᵀ Tᵀ = Xᵀ by an LU with partial pivoting
-    (as LAPACK's ``getrf``/``getrs``, unblocked: r = 8 is far below any block size), raising
-    ``numpy.linalg.LinAlgError`` when Y is exactly singular or Z holds a NaN or inf (as ``np.linalg.solve``
-    did here). Loops rather than LAPACK: the solve runs on every raised window (the isolation's X Y⁻¹ of
-    the pooled Z), and its LAPACK binding cost about 6 µs a call and ~25 ms to load at the first alarm."""
+    (:func:`lu_tilt`), raising ``numpy.linalg.LinAlgError`` when Y is exactly singular or Z holds a NaN or
+    inf (as ``np.linalg.solve`` did here). Loops rather than LAPACK: the solve runs on every raised window
+    (the isolation's X Y⁻¹ of the pooled Z), and its LAPACK binding cost about 6 µs a call and ~25 ms to
+    load at the first alarm."""
+    out = np.empty((Z.shape[0] - r, r))
+    if not lu_tilt(Z, r, out):
+        raise np.linalg.LinAlgError("solve_tilt: Y is singular or Z is not finite")
+    return out
+
+
+@njit(**JIT)
+def lu_tilt(Z, r, out):
+    """X Y⁻¹ of Z = [Y; X] into ``out`` (m × r) by an LU of Yᵀ with partial pivoting (as LAPACK's
+    ``getrf``/``getrs``, unblocked: r = 8 is far below any block size); False (``out`` undefined) when Y is
+    exactly singular or Z holds a NaN or inf."""
     m = Z.shape[0] - r
     for i in range(Z.shape[0]):
         for j in range(r):
             v = Z[i, j]
             if not (v - v == 0.0):
-                raise np.linalg.LinAlgError("solve_tilt: Z holds a NaN or inf")
+                return False
     A = np.empty((r, r))  # Yᵀ, then its L (unit, below the diagonal) and U factors
     B = np.empty((r, m))  # Xᵀ, then the solution
     for i in range(r):
@@ -348,7 +359,7 @@ def solve_tilt(Z, r):
                 big = abs(A[i, k])
                 piv = i
         if big == 0.0:
-            raise np.linalg.LinAlgError("solve_tilt: Y is singular")
+            return False
         if piv != k:
             for j in range(r):
                 A[k, j], A[piv, j] = A[piv, j], A[k, j]
@@ -362,7 +373,6 @@ def solve_tilt(Z, r):
                 A[i, j] -= f * A[k, j]
             for j in range(m):
                 B[i, j] -= f * B[k, j]
-    out = np.empty((m, r))
     for i in range(r - 1, -1, -1):
         d = A[i, i]
         for j in range(m):
@@ -371,7 +381,7 @@ def solve_tilt(Z, r):
                 acc -= A[i, k] * B[k, j]
             B[i, j] = acc / d
             out[j, i] = B[i, j]
-    return out
+    return True
 
 
 @njit(**JIT)
