@@ -66,7 +66,11 @@ __all__ = ["calibrate_threshold", "calibrate_accumulated", "hour_pieces", "long_
            "surrogate_features"]
 
 SURROGATE_SEED = 20231
-MAX_SURROGATE_WINDOWS = 30_000  # the learn-time budget: 24 h at hops of 3 s or more, 8.3 h at a 1 s hop
+# the learn-time budget: 24 h at hops of 3 s or more, 8.3 h at a 1 s hop. Not only time: at 24 h the bound over
+# resamples narrows to the surrogates' own law, which on a plant whose slowest mode leaves ~6 independent
+# pieces in the nominal hour is narrower than fresh hours' (benchmarks/results/detection_carry.md: rand-spread
+# 12 false alarms in 48 fresh hours against 3 at this budget)
+MAX_SURROGATE_WINDOWS = 30_000
 MIN_OFFSETS = 4  # surrogate hours needed before their means estimate the error of the nominal mean
 # per-window projections are clipped at this many nominal standard deviations: not the parameter directions
 # (a 5 % drift moves one window by ~4-6 sd, and the first windows after an abrupt change further: a clip at
