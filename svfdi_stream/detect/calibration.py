@@ -22,6 +22,9 @@
   its held-out windows are cross-fitted between the day's two halves, whose temperatures differ, and the
   declustered bound on them (32.0 against 21.95) slowed the 16 drops (median 39 → 48 s, slowest 150 → 267 s)
   while the per-window threshold raised no false alarm on two fresh days and 16 × 30 min before drops.
+  Every bound resamples hours: held-out folds of two hours or more count as their hours, not as one unit
+  each (a 1-h learn is unchanged; on a 24-h learn with surrogate hours chain4's model-direction threshold
+  went 26.5 → 31.0, drops a few seconds later, no false alarm either way: benchmarks/results/environment.md).
 - :func:`calibrate_accumulated`: the accumulated GLR (:mod:`svfdi_stream.detect.accumulate`) on the
   held-out nominal windows and on tens of hours of surrogate nominal data (:func:`surrogate_features`,
   :func:`svfdi_stream.detect.surrogate.spectral_surrogates`: fresh Gaussian hours of the nominal
