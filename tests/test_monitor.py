@@ -180,8 +180,17 @@ def _fault_then_nominal_with_gaps(k2_run):
     return y, t
 
 
-@pytest.mark.parametrize("cuts,history", [("live", None), ("random", None), ("live", 7)])
-def test_compiled_windows_equal_the_python_loop(signature, k2_run, monkeypatch, cuts, history):
+@pytest.fixture(scope="module")
+def modal_signature() -> Signature:
+    """Model-free (as ``svfdi learn NOMINAL.mcap``): modal directions only, no parameter scores."""
+    nom = simulate(PLANT, duration_s=1200, seed=101)
+    return Signature.learn(nom.y, rate_hz=nom.rate_hz, channels=nom.channels)
+
+
+@pytest.mark.parametrize("cuts,history,model", [("live", None, True), ("random", None, True), ("live", 7, True),
+                                                ("live", None, False)])
+def test_compiled_windows_equal_the_python_loop(signature, modal_signature, k2_run, monkeypatch, cuts, history,
+                                                model):
     """While the alarm is clear the accumulated test, the history and the alarm state run in one compiled call
     per block (``clear_windows.clear_block``), and while it is raised the history, the alarm state and the
     isolation's scores (``raised_windows.raised_block``); the Python loop over every window is their oracle:
@@ -198,8 +207,10 @@ def test_compiled_windows_equal_the_python_loop(signature, k2_run, monkeypatch, 
         rng = np.random.default_rng(11)
         edges = [0, *np.sort(rng.choice(len(t), size=60, replace=False)).tolist(), len(t)]
     runs = []
+    sig = signature if model else modal_signature
+    assert (sig.directions is not None) == model and sig.modal is not None
     for fast in (True, False):
-        mon = Monitor(signature)
+        mon = Monitor(sig)
         assert mon._fast_clear and mon._fast_raised  # a version-2 signature: the compiled paths are the default
         mon._fast_clear = mon._fast_raised = fast
         ups, latest = [], []
@@ -211,13 +222,16 @@ def test_compiled_windows_equal_the_python_loop(signature, k2_run, monkeypatch, 
                               + [(m.mode, m.frequency_shift, m.damping_shift) for m in a.modes] + [a.peak])
         runs.append((mon, ups, latest))
     (fast, a, la), (slow, b, lb) = runs
-    assert len(la) > 10
+    assert len(la) > 5  # (model-free: a short alarm of 7 windows)
     _assert_close(la, lb)
     cat = lambda ups, k: np.concatenate([getattr(u.windows, k) for u in ups])  # noqa: E731
     for k in ("t_ns", "index", "alarm"):
         np.testing.assert_array_equal(cat(a, k), cat(b, k))
     np.testing.assert_allclose(cat(a, "statistic"), cat(b, "statistic"), rtol=1e-12, atol=0)
-    np.testing.assert_allclose(cat(a, "scores"), cat(b, "scores"), rtol=1e-9, atol=1e-12)
+    if model:
+        np.testing.assert_allclose(cat(a, "scores"), cat(b, "scores"), rtol=1e-9, atol=1e-12)
+    else:
+        assert all(u.windows.scores is None for u in a + b)
     ev = lambda ups: [(e.kind, e.t_ns, e.window, e.onset_ns) for u in ups for e in u.events]  # noqa: E731
     assert ev(a) == ev(b)
     kinds = [e[0] for e in ev(a)]

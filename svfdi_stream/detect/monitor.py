@@ -23,6 +23,14 @@ isolation ranking starts with the hypothesis ``nominal variation`` instead of bl
 
 Streaming equals batch: any split of the samples into blocks gives the same windows, statistics and
 events.
+
+Compiled windows. With the accumulated test, the windows of a block run in compiled code while nothing
+needs Python: :func:`~svfdi_stream.detect.clear_windows.clear_block` computes the tests of every window of
+the block and steps the history and the alarm state until the first window that raises;
+:func:`~svfdi_stream.detect.raised_windows.raised_block` steps the raised windows (history, state, the pool
+since the onset and the parameter scores) until the first that clears. The Python loop of ``update`` takes
+the windows with events (and every window of a version-1 signature or one with nominal variation), and is
+the oracle the tests hold both kernels to.
 """
 
 from __future__ import annotations
@@ -179,7 +187,7 @@ class Monitor:
         self._tilt_r = (self._feature.rank if isinstance(self._feature, SubspaceFeature) else
                         0 if isinstance(self._feature, SingularValueFeature) else -1)
         self._fast_raised = (self._fast_clear and self._tilt_r >= 0 and self._variation is None
-                             and self._dirs is not None)
+                             and (self._dirs is not None or self._modal is not None))
         self._raised_work: tuple | None = None
         self._p, self._q = len(signature.channels), len(signature.parameters)
         # per signature parameter, its column in the directions (-1: none), for the per-window scores
@@ -377,7 +385,7 @@ class Monitor:
         i = start - 1
         while i + 1 < n:
             i += 1
-            if self._fast_raised and self._state.active and scores is not None:
+            if self._fast_raised and self._state.active:
                 done = self._raised_run(i, good, ratio, acc, rows, t_end, scores, alarm)
                 i += done
                 if i >= n:
@@ -457,11 +465,15 @@ class Monitor:
         h, st, op = self._hist, self._state, self._open
         if self._raised_work is None:
             d = self._mean.shape[0]
-            q = len(self._dirs.parameters)
-            PJ, info = _projections(self._dirs, self.signature.precision)
+            if self._dirs is None:  # modal directions only: no parameter scores, the pooled deviation for the modes
+                PJ, info = np.zeros((d, 0)), np.zeros(0)
+            else:
+                PJ, info = _projections(self._dirs, self.signature.precision)
             self._raised_work = (np.ascontiguousarray(self.signature.precision, float), np.ascontiguousarray(PJ),
-                                 np.ascontiguousarray(info), np.empty(4, np.int64), np.empty(2), d, q)
+                                 np.ascontiguousarray(info), np.empty(4, np.int64), np.empty(2), d, info.shape[0])
         P, PJ, info, state, out, d, q = self._raised_work
+        if scores is None:
+            scores = np.empty((good.shape[0], 0))
         state[:] = st.active, st._above, st._below, st.count
         out[0], out[1] = 0.0, op.peak
         pooled, score, drift = np.empty(d), np.empty(q), np.empty(q)
@@ -476,8 +488,8 @@ class Monitor:
             st._below, st.count = int(state[2]), int(state[3])
             op.peak = float(out[1])
             self._last_share = None
-            op.last = _Ranking(self._dirs.parameters, score, drift, None, self._modal,
-                               (self.signature.precision, pooled, float(out[0])))
+            names, sc, dr = ((), None, None) if self._dirs is None else (self._dirs.parameters, score, drift)
+            op.last = _Ranking(names, sc, dr, None, self._modal, (self.signature.precision, pooled, float(out[0])))
             op.channels = self._moved_channels(onset)
             op.nominal_share = None
         return done

@@ -111,7 +111,7 @@ def raised_block(i0, good, ratio, acc, rows, t_end, cum, hist, hist_t, hist_tota
         en = np.dot(pooled, np.dot(P, pooled))
         out[0] = en
         den = max(en, 1e-300)
-        pj = np.dot(pooled, PJ)
+        pj = np.dot(pooled, PJ) if q > 0 else np.zeros(0)
         for j in range(q):
             s = pj[j]
             score[j] = s * s / (info[j] * den)
