@@ -244,3 +244,41 @@ def test_compiled_windows_equal_the_python_loop(signature, modal_signature, k2_r
     assert fast._state.count == slow._state.count and fast._hist.total == slow._hist.total
     np.testing.assert_array_equal(fast._hist.times(), slow._hist.times())
     np.testing.assert_allclose(fast._hist.view(), slow._hist.view(), rtol=1e-12, atol=1e-12)
+
+
+def test_compiled_windows_equal_the_python_loop_singular_value_feature():
+    """The compiled raised windows with the pool mean as the pooled feature (the singular-value feature, no
+    tilt to solve): against the Python loop, thresholds halved on both so that a 40 % k2 drop and an added
+    tone raise (ambient data barely move this feature)."""
+    nom = simulate(PLANT, duration_s=1200, seed=101)
+    sig = Signature.learn(nom.y, rate_hz=nom.rate_hz, channels=nom.channels, model=PLANT, feature="sv",
+                          model_options={"parameters": ["k1", "k2", "k3", "k4"], "duration_s": 600})
+    run = simulate(PLANT, duration_s=900, seed=202, fault=Fault("k2", -0.40, 200.0, 0.0))
+    y = run.y.copy()
+    k = np.arange(20000, 60000)
+    y[k, 0] += 3 * y[:, 0].std() * np.sin(2 * np.pi * 0.37 * k / run.rate_hz)
+    y[40000, 1] = np.nan
+    runs = []
+    for fast in (True, False):
+        mon = Monitor(sig)
+        assert mon._tilt_r == 0 and mon._fast_raised
+        mon._fast_clear = mon._fast_raised = fast
+        mon._h_acc *= 0.5
+        mon._h_omni *= 0.5
+        ups, latest = [], []
+        for s in range(0, len(y), 100):
+            ups.append(mon.update(y[s:s + 100], run.t_ns[s:s + 100]))
+            if mon.alarm:  # the ranking an open alarm would report now (the drifts: per unit cover)
+                latest.append([(h.parameter, h.score, h.drift) for h in mon._open.latest] + [mon._open.peak])
+        runs.append((mon, ups, latest))
+    (fast, a, la), (slow, b, lb) = runs
+    assert len(la) > 3
+    _assert_close(la, lb)
+    cat = lambda ups, k: np.concatenate([getattr(u.windows, k) for u in ups])  # noqa: E731
+    np.testing.assert_array_equal(cat(a, "alarm"), cat(b, "alarm"))
+    assert cat(a, "alarm").sum() > 3
+    np.testing.assert_allclose(cat(a, "statistic"), cat(b, "statistic"), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(cat(a, "scores"), cat(b, "scores"), rtol=1e-9, atol=1e-12)
+    ev = lambda ups: [(e.kind, e.t_ns, e.window, e.onset_ns) for u in ups for e in u.events]  # noqa: E731
+    assert ev(a) == ev(b) and ev(a)
+    _assert_close(fast.summary(0), slow.summary(0))
