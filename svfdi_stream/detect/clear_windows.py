@@ -29,6 +29,17 @@ __all__ = ["clear_block"]
 S_ACTIVE, S_ABOVE, S_BELOW, S_COUNT = range(4)
 
 
+@njit(inline="always", **JIT)
+def window_ratio(ratio, acc, i):
+    """The window's alarm ratio (the largest of its tests' ratios, the accumulated test's included) and the
+    accumulated test's own."""
+    r = ratio[i]
+    a = acc[i]
+    if a > r:
+        r = a
+    return r, a
+
+
 @njit(**JIT)
 def clear_block(x, rows, t_end, mean, PW, h_omni, h_acc, clip, buf, pos, lengths, var, gstart, gcols, dims,
                 count, cum, hist, hist_t, hist_total, state, raise_windows, good, stat_o, acc, blen, ratio,
@@ -101,10 +112,7 @@ def clear_block(x, rows, t_end, mean, PW, h_omni, h_acc, clip, buf, pos, lengths
         if not good[i]:
             done += 1
             continue
-        r = ratio[i]
-        a = acc[i]
-        if a > r:
-            r = a
+        r, a = window_ratio(ratio, acc, i)
         above = state[S_ABOVE] + 1 if r >= 1.0 else 0
         if above >= raise_windows or (a >= 1.0 and r >= 1.0):
             break  # this window raises: the caller's loop takes it (isolation, event)

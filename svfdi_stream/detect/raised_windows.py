@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from svfdi_stream.config import JIT
-from svfdi_stream.detect.clear_windows import S_ACTIVE, S_BELOW, S_COUNT
+from svfdi_stream.detect.clear_windows import S_ACTIVE, S_BELOW, S_COUNT, window_ratio
 from svfdi_stream.detect.pooling import pool_since
 from svfdi_stream.engine.stream_kernels import lu_tilt
 
@@ -64,10 +64,7 @@ def raised_block(i0, good, ratio, acc, rows, t_end, cum, hist, hist_t, hist_tota
                 scores[i, j] = scores[i - 1, j] if i > 0 else np.nan
             i += 1
             continue
-        r = ratio[i]
-        a = acc[i]
-        if a > r:
-            r = a
+        r, _ = window_ratio(ratio, acc, i)
         below = state[S_BELOW] + 1 if r < clear_ratio else 0
         if below >= clear_windows:
             break  # this window clears: the caller's loop takes it (the event)
