@@ -22,6 +22,9 @@
   its held-out windows are cross-fitted between the day's two halves, whose temperatures differ, and the
   declustered bound on them (32.0 against 21.95) slowed the 16 drops (median 39 → 48 s, slowest 150 → 267 s)
   while the per-window threshold raised no false alarm on two fresh days and 16 × 30 min before drops.
+  Every bound resamples hours: held-out folds of two hours or more count as their hours, not as one unit
+  each (a 1-h learn is unchanged; on a 24-h learn with surrogate hours chain4's model-direction threshold
+  went 26.5 → 31.0, drops a few seconds later, no false alarm either way: benchmarks/results/environment.md).
 - :func:`calibrate_accumulated`: the accumulated GLR (:mod:`svfdi_stream.detect.accumulate`) on the
   held-out nominal windows and on tens of hours of surrogate nominal data (:func:`surrogate_features`,
   :func:`svfdi_stream.detect.surrogate.spectral_surrogates`: fresh Gaussian hours of the nominal
@@ -66,7 +69,11 @@ __all__ = ["calibrate_threshold", "calibrate_accumulated", "hour_pieces", "long_
            "surrogate_features"]
 
 SURROGATE_SEED = 20231
-MAX_SURROGATE_WINDOWS = 30_000  # the learn-time budget: 24 h at hops of 3 s or more, 8.3 h at a 1 s hop
+# the learn-time budget: 24 h at hops of 3 s or more, 8.3 h at a 1 s hop. Not only time: at 24 h the bound over
+# resamples narrows to the surrogates' own law, which on a plant whose slowest mode leaves ~6 independent
+# pieces in the nominal hour is narrower than fresh hours' (benchmarks/results/detection_carry.md: rand-spread
+# 12 false alarms in 48 fresh hours against 3 at this budget)
+MAX_SURROGATE_WINDOWS = 30_000
 MIN_OFFSETS = 4  # surrogate hours needed before their means estimate the error of the nominal mean
 # per-window projections are clipped at this many nominal standard deviations: not the parameter directions
 # (a 5 % drift moves one window by ~4-6 sd, and the first windows after an abrupt change further: a clip at
