@@ -344,13 +344,11 @@ def rank_modes(modal: ModalDirections, precision: np.ndarray, deviation: np.ndar
     return mode_list(modal, *mode_fit(modal, precision, deviation), covered)
 
 
-def mode_fit(modal: ModalDirections, precision: np.ndarray, deviation: np.ndarray,
-             total: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def mode_fit(modal: ModalDirections, precision: np.ndarray, deviation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The numbers behind :func:`rank_modes`: per mode its (frequency, damping) coefficients of the joint
     fit, (modes, 2), and its score: with z_i = θ_f,i / √(G⁻¹)_ff,i (mode i's frequency shift in units of
     how well the fit determines it, given every other column), the fall max_j z_j - z_i as a share of the
-    sum of those falls (zeros when no mode fell more than another). ``total`` (the deviation's energy, which
-    an earlier score was a share of) is accepted and not needed."""
+    sum of those falls (zeros when no mode fell more than another)."""
     fit, cols, scale = _normal_equations(modal, precision)
     th = (fit @ deviation)[cols]  # (modes, 2)
     z = th[:, 0] / scale

@@ -77,7 +77,7 @@ class _Ranking:
 
     def __init__(self, names=(), score=None, drift=None, share=None, modal=None, fit=None, covered=1.0) -> None:
         self._names, self._score, self._drift, self._share = names, score, drift, share
-        self._modal, self._fit, self._covered = modal, fit, covered  # fit: (P, deviation, its Pᵀ-norm²)
+        self._modal, self._fit, self._covered = modal, fit, covered  # fit: (P, deviation)
         self._hyp: tuple[Hypothesis, ...] | None = None
         self._modes: tuple[ModeShift, ...] | None = None
 
@@ -489,7 +489,7 @@ class Monitor:
             op.peak = float(out[1])
             self._last_share = None
             names, sc, dr = ((), None, None) if self._dirs is None else (self._dirs.parameters, score, drift)
-            op.last = _Ranking(names, sc, dr, None, self._modal, (self.signature.precision, pooled, float(out[0])))
+            op.last = _Ranking(names, sc, dr, None, self._modal, (self.signature.precision, pooled))
             op.channels = self._moved_channels(onset)
             op.nominal_share = None
         return done
@@ -544,7 +544,7 @@ class Monitor:
         if self._dirs is not None:
             score, drift = parameter_scores(self._dirs, P, pooled, total)
         return _Ranking(() if self._dirs is None else self._dirs.parameters, score, drift, self._last_share,
-                        self._modal, (P, pooled, total))
+                        self._modal, (P, pooled))
 
     def finish(self) -> list[AlarmEvent]:
         """End of the stream: alarms still raised stay open (``cleared_s`` null); no new events."""
