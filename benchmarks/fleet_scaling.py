@@ -3,7 +3,7 @@
 Run from the repository root::
 
     python benchmarks/fleet_scaling.py                # 20 recordings of 1 h, results in benchmarks/results/
-    python benchmarks/fleet_scaling.py --quick        # smoke run: 4 short recordings, nothing written
+    python benchmarks/fleet_scaling.py --quick        # smoke run: 4 short recordings, one round, nothing written
 
 What is measured (wall clock, ``--repeat`` rounds of the four runs side by side, clusters started and warmed up
 beforehand so start-up and compilation are not counted):
@@ -341,12 +341,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=3600.0, help="seconds per recording")
     parser.add_argument("--nominal", type=float, default=1200.0, help="seconds of nominal data for the signature")
     parser.add_argument("--repeat", type=int, default=7, help="rounds of the four runs")
-    parser.add_argument("--quick", action="store_true", help="smoke run: 4 short recordings, nothing written")
+    parser.add_argument("--quick", action="store_true", help="smoke run: 4 short recordings, one round, nothing written")
     parser.add_argument("-o", "--output", default=str(RESULTS / "fleet_scaling"),
                         help="results path without suffix (.json and .md are written)")
     args = parser.parse_args(argv)
     if args.quick:
-        args.files, args.duration, args.nominal, args.repeat = 4, 60.0, 300.0, 2
+        args.files, args.duration, args.nominal, args.repeat = 4, 60.0, 300.0, 1
     command = "python benchmarks/fleet_scaling.py" + (" --quick" if args.quick else "")
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         folder = Path(tmp)
