@@ -120,8 +120,10 @@ def sliding_projections(x, count, n_new, Fb, Gb, S, LfT, Rp, L, K, hop, refresh,
                     for j in range(r):
                         S[k, j] += f[k] * g[j]
             slot = c % cap
-            Fb[slot] = f
-            Gb[slot] = g
+            for k in range(rm):  # element loops, not row copies: no shape-check code to compile (seconds)
+                Fb[slot, k] = f[k]
+            for j in range(r):
+                Gb[slot, j] = g[j]
             if refresh > 0 and u > 0 and u % refresh == 0:  # the exact sum of the kept columns
                 S[:, :] = 0.0
                 for cc in range(max(L, c - K + 1), c + 1):
@@ -278,7 +280,9 @@ def tilts(Z, n, r, ridge, T, tan, want_tan=True):
             T[w] = np.nan
             tan[w] = np.nan
             continue
-        W[:, :] = Zw[:r]
+        for i in range(r):  # element loops, not slice copies: no shape-check code to compile (seconds)
+            for j in range(r):
+                W[i, j] = Zw[i, j]
         V[:, :] = 0.0
         for j in range(r):
             V[j, j] = 1.0
@@ -315,7 +319,10 @@ def tilts(Z, n, r, ridge, T, tan, want_tan=True):
                     G[j, i] = XV[i, j] / s[j]
         _jacobi_columns(G, V, False)
         _column_norms(G, sv)
-        sv[:] = np.sort(sv)[::-1]
+        srt = np.sort(sv)
+        ns = sv.shape[0]
+        for j in range(ns):  # largest first
+            sv[j] = srt[ns - 1 - j]
         for j in range(r):
             tan[w, j] = sv[j] if j < sv.shape[0] else 0.0
 
