@@ -21,6 +21,7 @@ from numba import njit
 
 from svfdi_stream.config import JIT
 from svfdi_stream.detect.accumulate import _scan
+from svfdi_stream.engine.ring import ring_store
 
 __all__ = ["clear_block"]
 
@@ -102,7 +103,6 @@ def clear_block(x, rows, t_end, mean, PW, h_omni, h_acc, clip, buf, pos, lengths
             blen[i] = np.nan
         ratio[i] = stat_o[i]
     # the history and the alarm state, while clear
-    cap = hist.shape[0] // 2
     dr = rows.shape[1]
     tot = hist_total
     done = 0
@@ -117,14 +117,9 @@ def clear_block(x, rows, t_end, mean, PW, h_omni, h_acc, clip, buf, pos, lengths
         if above >= raise_windows or (a >= 1.0 and r >= 1.0):
             break  # this window raises: the caller's loop takes it (isolation, event)
         ratio[i] = r
-        p0 = tot % cap
         for j in range(dr):
-            v = cum[j] + rows[i, j]
-            cum[j] = v
-            hist[p0, j] = v
-            hist[p0 + cap, j] = v
-        hist_t[p0] = t_end[i]
-        hist_t[p0 + cap] = t_end[i]
+            cum[j] += rows[i, j]
+        ring_store(hist, hist_t, tot, cum, t_end[i])
         tot += 1
         state[S_ABOVE] = above
         state[S_COUNT] += 1

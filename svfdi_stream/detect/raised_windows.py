@@ -24,6 +24,7 @@ from numba import njit
 from svfdi_stream.config import JIT
 from svfdi_stream.detect.clear_windows import S_ACTIVE, S_BELOW, S_COUNT, window_ratio
 from svfdi_stream.detect.pooling import pool_since
+from svfdi_stream.engine.ring import ring_end, ring_store
 from svfdi_stream.engine.stream_kernels import lu_tilt
 
 __all__ = ["raised_block"]
@@ -71,17 +72,12 @@ def raised_block(i0, good, ratio, acc, rows, t_end, cum, hist, hist_t, hist_tota
         for j in range(dr):
             prev[j] = cum[j]
             cum[j] += rows[i, j]
-        p0 = tot % cap
-        for j in range(dr):
-            hist[p0, j] = cum[j]
-            hist[p0 + cap, j] = cum[j]
-        hist_t[p0] = t_end[i]
-        hist_t[p0 + cap] = t_end[i]
+        ring_store(hist, hist_t, tot, cum, t_end[i])
         total = tot + 1
         # the pool since the onset (as Monitor._pool) and the pooled feature
         off = 1 if total > history else 0
         held = min(total, cap)
-        lo = (total - 1) % cap + cap + 1 - held
+        lo = ring_end(total, cap) - held
         _f, _l, _c, covered = pool_since(hist, hist_t, lo, off, held, onset_ns, has_onset, window_ns, row)
         if tilt_r > 0:
             for a_ in range(tilt_r + m):

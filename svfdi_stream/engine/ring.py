@@ -8,15 +8,39 @@ is a view, never a copy, and nothing is ever shifted.
 
 Pushing costs two slice copies per block (at most four when the block wraps), whatever its size; a block
 longer than ``N`` only writes its last ``N`` samples.
+
+Compiled kernels that write or read a ring's storage directly (the live feature block, the monitor's
+compiled windows) use :func:`ring_store` and :func:`ring_end`, the same layout in numba.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
+from svfdi_stream.config import JIT
 from svfdi_stream.errors import ConfigError, DataError
 
-__all__ = ["RingBuffer"]
+__all__ = ["RingBuffer", "ring_end", "ring_store"]
+
+
+@njit(inline="always", **JIT)
+def ring_store(data, t_ns, k, row, stamp):  # pragma: no cover - compiled
+    """Write sample number ``k`` (``row`` (p,), its stamp) into mirrored storage ``data`` (2N, p), ``t_ns``
+    (2N,): rows k mod N and k mod N + N, as :meth:`RingBuffer.append`."""
+    cap = data.shape[0] // 2
+    pos = k % cap
+    for a in range(row.shape[0]):
+        data[pos, a] = row[a]
+        data[pos + cap, a] = row[a]
+    t_ns[pos] = stamp
+    t_ns[pos + cap] = stamp
+
+
+@njit(inline="always", **JIT)
+def ring_end(total, cap):  # pragma: no cover - compiled
+    """One past the newest row in mirrored storage after ``total`` >= 1 samples (``RingBuffer._end``)."""
+    return (total - 1) % cap + cap + 1
 
 
 class RingBuffer:

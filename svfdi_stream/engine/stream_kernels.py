@@ -45,6 +45,7 @@ from numba import njit
 
 from svfdi_stream.config import JIT
 from svfdi_stream.engine._kernels import update_packed
+from svfdi_stream.engine.ring import ring_end, ring_store
 
 __all__ = ["lag_history", "lu_tilt", "projected_tilts", "sliding_projections", "solve_tilt", "sos_decimate",
            "subspace_block", "tilts", "window_energy"]
@@ -436,21 +437,15 @@ def subspace_block(y, t, timed, sos, zi, zi_unit, q, seen, dstate, mean, scale, 
     first = (-(seen + 1)) % q
     cap = ring.shape[0] // 2
     for j in range(k):
-        pos = (total + j) % cap
         idx = seen + first + q * j
-        stamp = t[idx - seen] if timed else idx
         for a in range(p):
-            v = (z[j, a] - mean[a]) / scale[a]
-            z[j, a] = v
-            ring[pos, a] = v
-            ring[pos + cap, a] = v
-        ring_t[pos] = stamp
-        ring_t[pos + cap] = stamp
+            z[j, a] = (z[j, a] - mean[a]) / scale[a]
+        ring_store(ring, ring_t, total + j, z[j], t[idx - seen] if timed else idx)
     tot = total + k
     if tot == 0:
         return k, 0, 0, 0
     held = min(tot, cap)
-    end = (tot - 1) % cap + cap + 1
+    end = ring_end(tot, cap)
     x = ring[end - held:end]
     xt = ring_t[end - held:end]
     e = max(W, total + 1)
