@@ -470,12 +470,12 @@ class Monitor:
             else:
                 PJ, info = _projections(self._dirs, self.signature.precision)
             self._raised_work = (np.ascontiguousarray(self.signature.precision, float), np.ascontiguousarray(PJ),
-                                 np.ascontiguousarray(info), np.empty(4, np.int64), np.empty(2), d, info.shape[0])
+                                 np.ascontiguousarray(info), np.empty(4, np.int64), np.empty(1), d, info.shape[0])
         P, PJ, info, state, out, d, q = self._raised_work
         if scores is None:
             scores = np.empty((good.shape[0], 0))
         state[:] = st.active, st._above, st._below, st.count
-        out[0], out[1] = 0.0, op.peak
+        out[0] = op.peak
         pooled, score, drift = np.empty(d), np.empty(q), np.empty(q)
         onset = op.onset_ns
         done, appended = raised_block(
@@ -486,7 +486,7 @@ class Monitor:
         if appended:  # the last good window's ranking, as ``_isolate`` makes it
             h._total += appended
             st._below, st.count = int(state[2]), int(state[3])
-            op.peak = float(out[1])
+            op.peak = float(out[0])
             self._last_share = None
             names, sc, dr = ((), None, None) if self._dirs is None else (self._dirs.parameters, score, drift)
             op.last = _Ranking(names, sc, dr, None, self._modal, (self.signature.precision, pooled))

@@ -41,8 +41,8 @@ def raised_block(i0, good, ratio, acc, rows, t_end, cum, hist, hist_t, hist_tota
     pools the windows since the onset (``pooling.pool_since``) and writes its parameter scores into
     ``scores[i]`` (column j from score ``score_cols[j]``, 0 where that is -1). Stops before a window that
     would clear the alarm or whose pooled Y is singular. The last good window's pooled feature, scores and
-    drifts are left in ``pooled``, ``score``, ``drift``, and ``out`` = [its x̄ᵀ P x̄, the peak ratio of the
-    windows done] (``out[1]`` holds the alarm's peak on entry). Returns (windows done, rows appended).
+    drifts are left in ``pooled``, ``score``, ``drift``, and ``out[0]`` is the peak ratio of the windows
+    done (the alarm's peak on entry). Returns (windows done, rows appended).
     """
     n = good.shape[0]
     dr = rows.shape[1]
@@ -97,13 +97,11 @@ def raised_block(i0, good, ratio, acc, rows, t_end, cum, hist, hist_t, hist_tota
         ratio[i] = r
         state[S_BELOW] = below
         state[S_COUNT] += 1
-        if r > out[1]:
-            out[1] = r
+        if r > out[0]:
+            out[0] = r
         # x̄ᵀ P x̄ and the parameter scores
         # (BLAS products: scalar loops over d = 128 cost several times more)
-        en = np.dot(pooled, np.dot(P, pooled))
-        out[0] = en
-        den = max(en, 1e-300)
+        den = max(np.dot(pooled, np.dot(P, pooled)), 1e-300)
         pj = np.dot(pooled, PJ) if q > 0 else np.zeros(0)
         for j in range(q):
             s = pj[j]
